@@ -1,0 +1,1 @@
+"""Offboard bridge: navigation-function guidance flown over MAVLink."""

@@ -1,0 +1,1 @@
+"""Scenarios, process launcher, batch simulation and the SITL harness."""
