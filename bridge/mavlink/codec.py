@@ -1,0 +1,148 @@
+"""A per-peer MAVLink 2 codec: bytes in, messages out; messages in, bytes out.
+
+pymavlink is used as a codec only (``MAVLink(None, sysid, compid)``): this module owns no
+socket and reads no clock. Keep one :class:`MavlinkCodec` per peer (per remote address),
+because the parser buffers partial frames and the encoder keeps the outgoing sequence
+number and, when signing, the signing timestamp.
+
+Wire format: MAVLink 2 on output (the ``ardupilotmega`` dialect, a superset of ``common``,
+so ArduPilot's ``EKF_STATUS_REPORT`` decodes too). Input accepts MAVLink 2 and, unless
+``accept_mavlink1=False``, MAVLink 1. Malformed input never raises: bad prefixes, CRC
+errors, truncated frames and unknown message ids are counted in :attr:`rx_errors` and
+dropped.
+
+Example::
+
+    codec = MavlinkCodec(sysid=255, compid=190)
+    data = codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 4))
+    for msg in peer_codec.parse_buffer(data):
+        ...
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+__all__ = ["MAVLINK1_MAGIC", "MAVLINK2_MAGIC", "MavlinkCodec", "Message", "is_mavlink2", "mavlink2"]
+
+MAVLINK1_MAGIC = 0xFE
+MAVLINK2_MAGIC = 0xFD
+
+#: The pymavlink message base class, for type annotations in callers.
+Message = mavlink2.MAVLink_message
+
+
+class MavlinkCodec:
+    """Encode and decode MAVLink 2 for one peer.
+
+    ``sysid``/``compid`` are *our* identity, stamped on every frame we encode.
+    ``accept_mavlink1=False`` drops MAVLink 1 frames on input (they count as rx errors).
+    ``datagram=True`` (the default) treats each :meth:`parse_buffer` call as one whole UDP
+    datagram: a trailing partial frame is discarded instead of being joined to the next
+    datagram, so one corrupt datagram cannot swallow the following good one. Use
+    ``datagram=False`` for byte streams (TCP, serial), where frames may be split.
+    """
+
+    def __init__(
+        self,
+        sysid: int,
+        compid: int,
+        *,
+        accept_mavlink1: bool = True,
+        datagram: bool = True,
+    ) -> None:
+        if not 1 <= sysid <= 255:
+            raise ValueError(f"sysid={sysid!r}: must be 1..255")
+        if not 0 <= compid <= 255:
+            raise ValueError(f"compid={compid!r}: must be 0..255")
+        self.mav: Any = mavlink2.MAVLink(None, sysid, compid)
+        self.mav.robust_parsing = True
+        self.accept_mavlink1 = accept_mavlink1
+        self.datagram = datagram
+        self.rx_errors = 0
+        self.rx_messages = 0
+
+    @property
+    def sysid(self) -> int:
+        return int(self.mav.srcSystem)
+
+    @property
+    def compid(self) -> int:
+        return int(self.mav.srcComponent)
+
+    def parse_buffer(self, data: bytes) -> list[Any]:
+        """Decode every complete, valid frame in ``data``; never raises on bad input.
+
+        Returns pymavlink message objects (``msg.get_type()``, ``msg.get_srcSystem()``,
+        fields as attributes). ``BAD_DATA`` and unknown message ids are not returned.
+        """
+        out: list[Any] = []
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:  # robust_parsing should prevent this; a peer must never kill us
+            msgs = []
+            self.rx_errors += 1
+            self._reset_parser()
+        for msg in msgs:
+            kind = msg.get_type()
+            if kind in ("BAD_DATA", "UNKNOWN") or kind.startswith("UNKNOWN_"):
+                self.rx_errors += 1
+                continue
+            if not self.accept_mavlink1 and not is_mavlink2(msg):
+                self.rx_errors += 1
+                continue
+            out.append(msg)
+        if self.datagram and self.mav.buf_len() > 0:
+            self.rx_errors += 1
+            self._reset_parser()
+        self.rx_messages += len(out)
+        return out
+
+    def encode(self, msg: Any) -> bytes:
+        """Pack ``msg`` as a MAVLink 2 frame from our sysid/compid; advances the sequence."""
+        buf: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.mav.total_packets_sent += 1
+        self.mav.total_bytes_sent += len(buf)
+        return bytes(buf)
+
+    def enable_signing(
+        self,
+        secret_key: bytes,
+        *,
+        link_id: int = 0,
+        timestamp_10us: int = 0,
+        sign_outgoing: bool = True,
+        allow_unsigned: Callable[[int], bool] | None = None,
+    ) -> None:
+        """Sign outgoing frames and require valid signatures on input (MAVLink 2 signing).
+
+        ``secret_key`` is 32 bytes. ``timestamp_10us`` is the initial signing timestamp
+        in 10 us units since 2015-01-01 (pass one derived from the wall clock at the edge).
+        ``allow_unsigned(msg_id)`` may admit selected unsigned messages (e.g. RADIO_STATUS).
+        """
+        if len(secret_key) != 32:
+            raise ValueError(f"secret_key: {len(secret_key)} bytes, need 32")
+        self.mav.signing.secret_key = secret_key
+        self.mav.signing.link_id = link_id
+        self.mav.signing.timestamp = timestamp_10us
+        self.mav.signing.sign_outgoing = sign_outgoing
+        if allow_unsigned is not None:
+            cb = allow_unsigned
+            self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: cb(msg_id)
+        else:
+            self.mav.signing.allow_unsigned_callback = None
+
+    def _reset_parser(self) -> None:
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+
+
+def is_mavlink2(msg: Any) -> bool:
+    """True if ``msg`` (as decoded by a codec) arrived as a MAVLink 2 frame."""
+    buf = getattr(msg, "_msgbuf", None)
+    return buf is not None and len(buf) > 0 and buf[0] == MAVLINK2_MAGIC
