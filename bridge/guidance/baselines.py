@@ -1,0 +1,84 @@
+"""The baselines of guidance.md Sec. 4, evaluated for a fully connected team.
+
+B0 ("dnf"): the navigation function without the spacing term (kappa = 0), the
+behaviour of the paper's refs [19, 20]: every point of the sweet-spot circle is a goal.
+
+B1 ("fim"): gradient ascent on J_i = log det(sum_l F_l) + log G_i, the team's
+D-optimality criterion plus the same collision function as a barrier:
+
+    u_i = sat_{v_max}(K grad_{q_i} J_i),   K = 1 / (tau h_rr)
+
+h_rr = 4 b1 (1 - 2 b1) / (N sigma0) is the curvature of log det along r_i at the
+optimum, so K gives the radial mode the same time constant tau as the NF law; the
+bearing mode is what the determinant barely sees (paper, Sec. 1 and its ref [14]).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bridge.guidance.config import MissionConfig
+from bridge.guidance.fisher import info_weight, info_weight_dr
+
+Array = NDArray[np.float64]
+
+# Floor on h_rr: at b1 = 1/2 the curvature of log alpha at the sweet spot vanishes.
+_MIN_CURVATURE = 1e-6
+
+
+def log_det_gradient(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:
+    """grad_{q_i} log det(sum_l F_l) for every i, shape (..., N, 2).
+
+    With S = sum alpha, C = sum alpha z, z = exp(2 j beta), det = (S^2 - |C|^2)/4:
+    d log det = (2 S dS - 2 Re(conj(C) dC)) / (S^2 - |C|^2),
+    dS_i = alpha'_i u_r,  dC_i = alpha'_i z_i u_r + 2 j alpha_i z_i u_t / r_i.
+    """
+    d = q_ne_m - target_ne_m[..., None, :]
+    r = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-9)
+    u_r = d / r[..., None]
+    u_t = np.stack([-u_r[..., 1], u_r[..., 0]], axis=-1)
+    alpha = info_weight(r, cfg)
+    alpha_r = info_weight_dr(r, cfg)
+    z = (u_r[..., 0] + 1j * u_r[..., 1]) ** 2
+    s = alpha.sum(axis=-1)
+    c = (alpha * z).sum(axis=-1)
+    w = np.conj(c)[..., None] * z
+    det4 = np.maximum(s**2 - np.abs(c) ** 2, 1e-300)
+    radial = 2.0 * s[..., None] * alpha_r - 2.0 * alpha_r * w.real
+    tangential = 4.0 * alpha * w.imag / r
+    g = radial[..., None] * u_r + tangential[..., None] * u_t
+    return np.asarray(g / det4[..., None, None])
+
+
+def log_obstacle_gradient(q_ne_m: Array, cfg: MissionConfig) -> Array:
+    """grad_{q_i} log G_i = sum_j c'(t_ij) grad t_ij / c(t_ij), shape (..., N, 2).
+
+    Inside the collision region (c = 0) the term is capped at the value it has at
+    t = 1e-6 so it still points out.
+    """
+    n = q_ne_m.shape[-2]
+    diff = q_ne_m[..., :, None, :] - q_ne_m[..., None, :, :]
+    dist2 = np.sum(diff**2, axis=-1)
+    delta2 = cfg.collision_radius_m**2
+    span2 = cfg.sensing_radius_m**2 - delta2
+    t = np.clip((dist2 - delta2) / span2, 1e-6, 1.0)
+    c = 1.0 - (1.0 - t) ** 3
+    dc = np.where(~np.eye(n, dtype=bool) & (t < 1.0), 3.0 * (1.0 - t) ** 2, 0.0)
+    return np.asarray(np.sum((dc / c * (2.0 / span2))[..., None] * diff, axis=-2))
+
+
+def fim_gain(n: int, cfg: MissionConfig) -> float:
+    """K = 1 / (tau h_rr), h_rr = 4 b1 (1 - 2 b1) / (N sigma0)."""
+    h_rr = max(4.0 * cfg.b1 * (1.0 - 2.0 * cfg.b1) / (n * cfg.sigma0_m2), _MIN_CURVATURE)
+    return 1.0 / (cfg.tau_s * h_rr)
+
+
+def fim_team_velocity(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:
+    """B1 commanded velocities (..., N, 2), saturated at v_max."""
+    n = q_ne_m.shape[-2]
+    g = log_det_gradient(q_ne_m, target_ne_m, cfg) + log_obstacle_gradient(q_ne_m, cfg)
+    u = fim_gain(n, cfg) * g
+    norm = np.linalg.norm(u, axis=-1, keepdims=True)
+    scale = np.minimum(1.0, cfg.max_speed_m_s / np.maximum(norm, 1e-300))
+    return np.asarray(u * scale)

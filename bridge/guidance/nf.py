@@ -1,0 +1,208 @@
+"""Decentralized navigation function with a team-size-dependent spacing term.
+
+Reconstruction of the paper's Sec. 3 (missing from our excerpt) after its refs
+[19, 20]; the formulation and its notation are guidance.md Sec. 3:
+
+    phi_i   = gamma_i / (gamma_i^k + G_i)^(1/k)                      (NF)
+    gamma_i = ((r_i^2 - b2^2) / b2^2)^2 + kappa sum_j s(d_ij)        (goal)
+    s(d)    = ((d_N^2 - d^2) / d_N^2)^3 for d < d_N, else 0          (N >= 3)
+    s(d)    = ((d_N^2 - d^2) / d_N^2)^2                              (N = 2, two-sided)
+    G_i     = prod_j c(d_ij),  c = 1 - (1 - t)^3,
+              t = clip((d^2 - delta_1^2) / (R_s^2 - delta_1^2), 0, 1)  (obstacle)
+
+d_N = 2 b2 sin(theta_N / 2) is the chord between adjacent D-optimal slots and
+depends on the number of neighbours (the paper's modification). phi_i is 0
+exactly at evenly spaced sweet-spot configurations and 1 on the collision boundary.
+
+Gradient (q_i only; the others are constants for vehicle i):
+
+    grad phi_i = (gamma^k + G)^(-1/k - 1) (G grad gamma - (gamma / k) grad G)
+
+The positive prefactor does not change the direction, so the control law uses the
+bracket D_i = G grad gamma - (gamma/k) grad G directly; far from the goal phi is
+flat near 1 and the prefactor alone would underflow the raw gradient.
+
+Control law (guidance.md Sec. 3 suggests speed v_max min(1, phi / phi_eps)):
+
+    u_i = -D_i / |D_i| * min(v_max, L_i / tau)
+    L_i = sqrt((r_i - b2)^2 + kappa sum_j h(d_ij)^2),   h = max(0, d_N - d) (N >= 3),
+                                                     h = d_N - d          (N = 2)
+
+L_i is the distance still to go, in metres. Near the goal phi grows like the cube
+of the spacing error, so phi-scheduled speed makes the last metres crawl (the
+prototype still had 3.5 deg of gap error after 400 s); L_i / tau gives exponential
+convergence with time constant tau instead. docs/guidance.md has the measurements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bridge.guidance.config import MissionConfig, slot_chord_m
+
+Array = NDArray[np.float64]
+Mask = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class NFField:
+    """The navigation function and its derivatives, one entry per evaluated vehicle.
+
+    Shapes: ``phi``, ``gamma``, ``obstacle``, ``goal_distance_m``: (...,);
+    ``grad_phi``, ``descent``: (..., 2). ``descent`` is D_i, a positive multiple of
+    grad phi_i that does not underflow.
+    """
+
+    phi: Array
+    gamma: Array
+    obstacle: Array
+    grad_phi: Array
+    descent: Array
+    goal_distance_m: Array
+
+
+def _exclusive_product(c: Array) -> Array:
+    """prod_{l != j} c_l along the last axis, without dividing (c may be 0)."""
+    ones = np.ones_like(c[..., :1])
+    before = np.cumprod(np.concatenate([ones, c[..., :-1]], axis=-1), axis=-1)
+    after = np.cumprod(np.concatenate([ones, c[..., :0:-1]], axis=-1), axis=-1)[..., ::-1]
+    return np.asarray(before * after)
+
+
+def field(
+    own_ne_m: Array,
+    others_ne_m: Array,
+    valid: Mask,
+    target_ne_m: Array,
+    n_team: int,
+    cfg: MissionConfig,
+) -> NFField:
+    """Evaluate phi_i and its gradient for one or many vehicles at once.
+
+    own_ne_m: (..., 2); others_ne_m: (..., M, 2); valid: (..., M) marks which of
+    the M entries are real neighbours (False for padding or the vehicle itself);
+    target_ne_m broadcasts against own_ne_m. n_team sets the spacing parameter.
+    """
+    b2 = cfg.radius_m
+    d_t = own_ne_m - target_ne_m
+    r2 = np.sum(d_t**2, axis=-1)
+    rho = (r2 - b2**2) / b2**2
+    gamma = rho**2
+    grad_gamma = (4.0 * rho / b2**2)[..., None] * d_t
+    radial_err = np.sqrt(r2) - b2
+    hinge2 = np.zeros_like(r2)
+
+    diff = own_ne_m[..., None, :] - others_ne_m  # q_i - q_j, (..., M, 2)
+    dist2 = np.sum(diff**2, axis=-1)
+
+    if n_team >= 2 and cfg.kappa > 0.0:
+        dn = slot_chord_m(n_team, b2)
+        dn2 = dn**2
+        u = (dn2 - dist2) / dn2
+        if n_team == 2:
+            u = np.where(valid, u, 0.0)
+            s, ds_du = u**2, 2.0 * u
+            h = np.where(valid, dn - np.sqrt(dist2), 0.0)
+        else:
+            u = np.where(valid & (u > 0.0), u, 0.0)
+            s, ds_du = u**3, 3.0 * u**2
+            h = np.where(valid, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
+        gamma = gamma + cfg.kappa * s.sum(axis=-1)
+        # du/dq_i = -2 (q_i - q_j) / d_N^2
+        grad_gamma = grad_gamma + cfg.kappa * np.sum(
+            (ds_du * (-2.0 / dn2))[..., None] * diff, axis=-2
+        )
+        hinge2 = cfg.kappa * np.sum(h**2, axis=-1)
+
+    delta2 = cfg.collision_radius_m**2
+    span2 = cfg.sensing_radius_m**2 - delta2
+    t = np.clip((dist2 - delta2) / span2, 0.0, 1.0)
+    c = np.where(valid, 1.0 - (1.0 - t) ** 3, 1.0)
+    # One-sided derivative 3 at t <= 0 so a vehicle inside the collision region is
+    # still pushed out rather than left with a zero gradient.
+    dc_dt = np.where(valid & (t < 1.0), 3.0 * (1.0 - t) ** 2, 0.0)
+    obstacle = np.prod(c, axis=-1)
+    grad_obstacle = np.sum(
+        (_exclusive_product(c) * dc_dt * (2.0 / span2))[..., None] * diff, axis=-2
+    )
+
+    k = cfg.k
+    denom = gamma**k + obstacle
+    safe = np.maximum(denom, 1e-300)
+    phi = np.where(denom > 0.0, gamma / safe ** (1.0 / k), 1.0)
+    descent = obstacle[..., None] * grad_gamma - (gamma / k)[..., None] * grad_obstacle
+    grad_phi = (safe ** (-1.0 / k - 1.0))[..., None] * descent
+    goal = np.sqrt(radial_err**2 + hinge2)
+    return NFField(
+        phi=np.asarray(phi),
+        gamma=np.asarray(gamma),
+        obstacle=np.asarray(obstacle),
+        grad_phi=np.asarray(grad_phi),
+        descent=np.asarray(descent),
+        goal_distance_m=np.asarray(goal),
+    )
+
+
+def speed_scheduled(direction: Array, goal_distance_m: Array, cfg: MissionConfig) -> Array:
+    """u = -direction / |direction| * min(v_max, L / tau); zero where direction is zero."""
+    norm = np.linalg.norm(direction, axis=-1)
+    speed = np.minimum(cfg.max_speed_m_s, goal_distance_m / cfg.tau_s)
+    scale = np.where(norm > 0.0, speed / np.where(norm > 0.0, norm, 1.0), 0.0)
+    return np.asarray(-direction * scale[..., None])
+
+
+def team_field(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> NFField:
+    """Every vehicle's field when each sees all the others (fully connected team).
+
+    q_ne_m: (..., N, 2); target_ne_m: (..., 2). Results have shape (..., N[, 2]).
+    """
+    n = q_ne_m.shape[-2]
+    others = np.broadcast_to(q_ne_m[..., None, :, :], (*q_ne_m.shape[:-1], n, 2))
+    valid = ~np.eye(n, dtype=bool)
+    return field(q_ne_m, others, valid, target_ne_m[..., None, :], n, cfg)
+
+
+def team_velocity(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:
+    """Commanded velocities (..., N, 2) of a fully connected team."""
+    f = team_field(q_ne_m, target_ne_m, cfg)
+    return speed_scheduled(f.descent, f.goal_distance_m, cfg)
+
+
+@dataclass(frozen=True)
+class NFStep:
+    """One vehicle's guidance output for one step (what the daemon commands and logs)."""
+
+    vel_ne_m_s: Array
+    phi: float
+    grad_phi: Array
+    n_team: int
+    spacing_chord_m: float
+    goal_distance_m: float
+
+
+def nf_step(
+    own_ne_m: Array, neighbours_ne_m: Array, target_ne_m: Array, cfg: MissionConfig
+) -> NFStep:
+    """The decentralized law for one vehicle: its position, the neighbours it hears.
+
+    own_ne_m: (2,); neighbours_ne_m: (M, 2), M >= 0; target_ne_m: (2,). The team
+    size used for the spacing parameter is M + 1, so it adapts when peers come and go.
+    """
+    own = np.asarray(own_ne_m, dtype=np.float64).reshape(2)
+    nbrs = np.asarray(neighbours_ne_m, dtype=np.float64).reshape(-1, 2)
+    target = np.asarray(target_ne_m, dtype=np.float64).reshape(2)
+    n_team = nbrs.shape[0] + 1
+    valid = np.ones(nbrs.shape[0], dtype=bool)
+    f = field(own, nbrs, valid, target, n_team, cfg)
+    vel = speed_scheduled(f.descent, f.goal_distance_m, cfg)
+    return NFStep(
+        vel_ne_m_s=vel,
+        phi=float(f.phi),
+        grad_phi=f.grad_phi,
+        n_team=n_team,
+        spacing_chord_m=slot_chord_m(n_team, cfg.radius_m),
+        goal_distance_m=float(f.goal_distance_m),
+    )

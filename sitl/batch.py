@@ -1,0 +1,183 @@
+"""In-process batch simulation: many seeded runs of one method at once.
+
+Single-integrator vehicles q' = u (paper eq. 1), forward Euler, vectorised over
+runs and vehicles (no Python loop over vehicles or runs per step). No MAVLink.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bridge.errors import ConfigError
+from bridge.guidance.baselines import fim_team_velocity
+from bridge.guidance.config import MissionConfig
+from bridge.guidance.fisher import eta_d
+from bridge.guidance.metrics import (
+    RunMetrics,
+    min_pair_distance_m,
+    radial_error,
+    summarize,
+)
+from bridge.guidance.nf import team_velocity
+
+Array = NDArray[np.float64]
+VelocityLaw = Callable[[Array, Array, MissionConfig], Array]
+
+METHODS = ("nf", "dnf", "fim")
+
+
+def velocity_law(method: str, cfg: MissionConfig) -> tuple[VelocityLaw, MissionConfig]:
+    """The control law of a method and the configuration it runs with."""
+    if method == "nf":
+        return team_velocity, cfg
+    if method == "dnf":
+        from dataclasses import replace
+
+        return team_velocity, replace(cfg, kappa=0.0)
+    if method == "fim":
+        return fim_team_velocity, cfg
+    raise ConfigError("method", method, f"unknown method; choose one of {', '.join(METHODS)}")
+
+
+def seeded_start(seed: int, n: int, cfg: MissionConfig, target_ne_m: Array | None = None) -> Array:
+    """Start positions (N, 2): uniform in a square of side 6 b2 centred on the target,
+    every pair at least 2 delta_1 apart (rejection sampling, deterministic per seed)."""
+    target = np.zeros(2) if target_ne_m is None else np.asarray(target_ne_m, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    half = 3.0 * cfg.radius_m
+    min_sep = 2.0 * cfg.collision_radius_m
+    q = np.empty((n, 2))
+    placed = 0
+    for _ in range(100_000):
+        p = target + rng.uniform(-half, half, size=2)
+        if placed == 0 or np.min(np.linalg.norm(q[:placed] - p, axis=1)) >= min_sep:
+            q[placed] = p
+            placed += 1
+            if placed == n:
+                return q
+    raise ConfigError("n", n, "could not place the vehicles 2 collision radii apart in the box")
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Runs of one method and team size. ``trajectories`` is (R, K, N, 2) sampled every
+    ``record_every`` steps when requested, with ``t_record_s`` its (K,) times."""
+
+    method: str
+    n: int
+    seeds: tuple[int, ...]
+    metrics: tuple[RunMetrics, ...]
+    target_ne_m: Array
+    final_ne_m: Array
+    t_s: Array
+    eta_d_series: Array
+    trajectories: Array | None
+    t_record_s: Array | None
+
+    def records(self) -> list[dict[str, Any]]:
+        """One JSON-ready record per run (the ``nf-sitl sweep --json`` contract)."""
+        out = []
+        for i, (seed, m) in enumerate(zip(self.seeds, self.metrics, strict=True)):
+            rec: dict[str, Any] = {"method": self.method, "n": self.n, "seed": seed}
+            rec.update(m.as_dict())
+            rec["target_north_east_m"] = [float(v) for v in self.target_ne_m]
+            rec["final_north_east_m"] = [[float(a), float(b)] for a, b in self.final_ne_m[i]]
+            out.append(rec)
+        return out
+
+
+def simulate(
+    method: str,
+    n: int,
+    seeds: Sequence[int],
+    cfg: MissionConfig,
+    duration_s: float = 600.0,
+    dt_s: float = 0.05,
+    record_every: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> BatchResult:
+    """Run every seed of one method and team size at once."""
+    if dt_s <= 0 or not np.isfinite(dt_s):
+        raise ConfigError("dt", dt_s, "must be a positive number of seconds")
+    if duration_s <= 0 or not np.isfinite(duration_s):
+        raise ConfigError("duration", duration_s, "must be a positive number of seconds")
+    cfg.check_team(n)
+    law, law_cfg = velocity_law(method, cfg)
+    target = np.zeros(2)
+    q0 = np.stack([seeded_start(s, n, cfg, target) for s in seeds])
+    runs = q0.shape[0]
+    tgt = np.broadcast_to(target, (runs, 2))
+    steps = round(duration_s / dt_s)
+    t: Array = np.arange(steps + 1, dtype=np.float64) * dt_s
+    eta = np.empty((runs, steps + 1))
+    rad = np.empty((runs, steps + 1))
+    mind = np.empty((runs, steps + 1))
+    rec: list[Array] = []
+    q = q0.copy()
+    for k in range(steps + 1):
+        eta[:, k] = eta_d(q, tgt, cfg)
+        rad[:, k] = radial_error(q, tgt, cfg)
+        mind[:, k] = min_pair_distance_m(q)
+        if record_every and k % record_every == 0:
+            rec.append(q.copy())
+        if k == steps:
+            break
+        q = q + dt_s * law(q, tgt, law_cfg)
+        if progress is not None and k % 200 == 0:
+            progress(k, steps)
+    if progress is not None:
+        progress(steps, steps)
+    metrics = tuple(
+        summarize(t, eta[r], rad[r], mind[r], q0[r], q[r], target, cfg) for r in range(runs)
+    )
+    traj = np.stack(rec, axis=1) if rec else None
+    t_rec = t[::record_every] if record_every else None
+    return BatchResult(
+        method=method,
+        n=n,
+        seeds=tuple(int(s) for s in seeds),
+        metrics=metrics,
+        target_ne_m=target,
+        final_ne_m=q,
+        t_s=t,
+        eta_d_series=eta,
+        trajectories=traj,
+        t_record_s=t_rec,
+    )
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0:100' -> 0..99; '3,7,9' -> those; '5' -> [5]."""
+    try:
+        if ":" in text:
+            a, b = text.split(":", 1)
+            seeds = list(range(int(a), int(b)))
+        else:
+            seeds = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(
+            "--seeds", text, "not a seed list", "use START:STOP or a comma list"
+        ) from None
+    if not seeds:
+        raise ConfigError("--seeds", text, "selects no seed", "use e.g. 0:100")
+    return seeds
+
+
+def parse_counts(text: str | Iterable[int]) -> list[int]:
+    """'3,5,8' -> [3, 5, 8]."""
+    if not isinstance(text, str):
+        return list(text)
+    try:
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(
+            "--vehicles", text, "not a list of team sizes", "use e.g. 3,5,8"
+        ) from None
+    if not counts or any(c < 1 for c in counts):
+        raise ConfigError("--vehicles", text, "team sizes must be >= 1", "use e.g. 3,5,8")
+    return counts
