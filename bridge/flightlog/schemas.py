@@ -291,11 +291,12 @@ GUIDANCE = TopicSchema.from_dict(
                 "phi": _NUM,
                 "grad_phi": _vec(2),
                 "n_team": _INT,
-                "spacing_chord_m": _NUM,
-                "goal_distance_m": _NUM,
+                "spacing_chord_m": _NUM_OR_NULL,
+                "goal_distance_m": _NUM_OR_NULL,
             },
         ),
-        "description": "One nf_step: its inputs (own, neighbours, target) and outputs",
+        "description": "One nf_step: its inputs (own, neighbours, target) and outputs; "
+        "spacing_chord_m is null for a lone vehicle (d_1 is infinite)",
     }
 )
 

@@ -107,6 +107,16 @@ def _opt(x: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
 def _vec2(x: Any) -> list[float]:
     vals = [float(v) for v in x]
     if len(vals) != 2:
@@ -261,7 +271,11 @@ class FlightLogWriter:
                 log.warning("flight log %s: time went back %d ns; clamped", topic, last - t_ns)
             t_ns = last
         self._last_ns[topic] = t_ns
-        data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+        try:
+            data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+        except ValueError:
+            # JSON has no inf/NaN: a non-finite value (e.g. d_N of a lone vehicle) is null.
+            data = json.dumps(_finite(message), separators=(",", ":")).encode()
         self._writer.add_message(channel_id, log_time=t_ns, data=data, publish_time=t_ns)
         self.counts[topic] = self.counts.get(topic, 0) + 1
         if self._pending_start_ns is None:

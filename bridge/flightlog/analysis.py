@@ -1,0 +1,205 @@
+"""Flight-log analysis: decoded messages in, numpy arrays and the mission metrics out.
+
+The metrics are those of guidance.md Section 5, computed by
+``bridge.guidance.metrics.trajectory_metrics`` (the same code as ``nf-sitl sweep``) on the
+logged mission-frame positions of ``/vehicle/<sysid>/state``.
+
+Resampling: each vehicle's (north_m, east_m) is linearly interpolated onto one time base
+t_k = t0 + k dt over the window where every vehicle has data (latest first sample to
+earliest last sample; no extrapolation). dt defaults to the median state interval over
+all vehicles. Time is seconds since mission start (``start_unix_ns`` of the log).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bridge.errors import ConfigError
+from bridge.flightlog.errors import LogFormatError
+from bridge.flightlog.reader import FlightLog, LogMessage
+from bridge.guidance import MissionConfig
+from bridge.guidance.metrics import metric_series, trajectory_metrics
+
+Array = NDArray[np.float64]
+
+STATE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/state$")
+REQUIRED_MISSION_KEYS = ("radius_m", "collision_radius_m", "max_speed_m_s")
+
+
+@dataclass(frozen=True)
+class Track:
+    """One vehicle's logged states: t_s (K,), ne_m (K, 2), down_m (K,), vel_ned_m_s (K, 3)."""
+
+    sysid: int
+    t_s: Array
+    ne_m: Array
+    down_m: Array
+    vel_ned_m_s: Array
+
+
+def vehicle_tracks(messages: Iterable[LogMessage], start_unix_ns: int) -> dict[int, Track]:
+    """Tracks of every ``/vehicle/<sysid>/state`` topic, keyed by sysid (sorted)."""
+    rows: dict[int, list[tuple[float, float, float, float, float, float, float]]] = {}
+    for m in messages:
+        match = STATE_TOPIC_RE.match(m.topic)
+        if match is None:
+            continue
+        d = m.data
+        rows.setdefault(int(match.group(1)), []).append(
+            (
+                (m.log_time_ns - start_unix_ns) / 1e9,
+                float(d["north_m"]),
+                float(d["east_m"]),
+                float(d["down_m"]),
+                float(d.get("vn_m_s", 0.0)),
+                float(d.get("ve_m_s", 0.0)),
+                float(d.get("vd_m_s", 0.0)),
+            )
+        )
+    out: dict[int, Track] = {}
+    for sysid in sorted(rows):
+        a = np.asarray(rows[sysid], dtype=np.float64)
+        a = a[np.argsort(a[:, 0], kind="stable")]
+        out[sysid] = Track(sysid, a[:, 0], a[:, 1:3], a[:, 3], a[:, 4:7])
+    return out
+
+
+def common_time_base(tracks: Mapping[int, Track], dt_s: float | None = None) -> Array:
+    """t (T,) over the window where every track has data (see module docstring)."""
+    if not tracks:
+        raise LogFormatError("no /vehicle/<sysid>/state messages in the log")
+    t0 = max(float(tr.t_s[0]) for tr in tracks.values())
+    t1 = min(float(tr.t_s[-1]) for tr in tracks.values())
+    if t1 < t0:
+        raise LogFormatError(
+            f"vehicle states do not overlap in time (latest start {t0:.3f} s after "
+            f"earliest end {t1:.3f} s)"
+        )
+    if dt_s is None:
+        steps = np.concatenate([np.diff(tr.t_s) for tr in tracks.values()])
+        steps = steps[steps > 0]
+        dt_s = float(np.median(steps)) if steps.size else 1.0
+    if not dt_s > 0:
+        raise ConfigError("dt_s", dt_s, "must be > 0")
+    n = math.floor((t1 - t0) / dt_s + 1e-9) + 1
+    return np.asarray(t0 + dt_s * np.arange(n), dtype=np.float64)
+
+
+def resample(tracks: Mapping[int, Track], t_s: Array) -> tuple[Array, Array]:
+    """Positions q (T, N, 2) and horizontal speeds (T, N) of the tracks at times t_s."""
+    q = np.empty((t_s.size, len(tracks), 2))
+    speed = np.empty((t_s.size, len(tracks)))
+    for j, tr in enumerate(tracks.values()):
+        q[:, j, 0] = np.interp(t_s, tr.t_s, tr.ne_m[:, 0])
+        q[:, j, 1] = np.interp(t_s, tr.t_s, tr.ne_m[:, 1])
+        speed[:, j] = np.interp(t_s, tr.t_s, np.hypot(tr.vel_ned_m_s[:, 0], tr.vel_ned_m_s[:, 1]))
+    return q, speed
+
+
+def target_track(messages: Iterable[LogMessage], start_unix_ns: int) -> tuple[Array, Array]:
+    """``/target/state`` as t_s (K,) and ne_m (K, 2)."""
+    rows = [
+        ((m.log_time_ns - start_unix_ns) / 1e9, float(m.data["north_m"]), float(m.data["east_m"]))
+        for m in messages
+        if m.topic == "/target/state"
+    ]
+    a = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    return a[:, 0], a[:, 1:3]
+
+
+def target_ne_m(
+    messages: Iterable[LogMessage], start_unix_ns: int, mission: Mapping[str, Any]
+) -> Array:
+    """The (fixed) target: the last logged estimate, else the mission's target_north_m/
+    target_east_m, else an error."""
+    _, ne = target_track(messages, start_unix_ns)
+    if ne.shape[0]:
+        return np.asarray(ne[-1], dtype=np.float64)
+    if "target_north_m" in mission and "target_east_m" in mission:
+        return np.array([float(mission["target_north_m"]), float(mission["target_east_m"])])
+    raise LogFormatError(
+        "no /target/state messages and no target_north_m/target_east_m in the mission metadata"
+    )
+
+
+def mission_config(
+    mission: Mapping[str, Any], overrides: Mapping[str, Any] | None = None
+) -> MissionConfig:
+    """``MissionConfig`` from the mission metadata: every key named like a config field is
+    used; radius_m, collision_radius_m and max_speed_m_s must be present (or overridden)."""
+    merged = {**mission, **(overrides or {})}
+    missing = [k for k in REQUIRED_MISSION_KEYS if k not in merged]
+    if missing:
+        raise LogFormatError(
+            f"mission metadata lacks {', '.join(missing)} (pass them with --set KEY=VALUE)"
+        )
+    kwargs: dict[str, Any] = {}
+    for f in fields(MissionConfig):
+        if f.name in merged:
+            value = merged[f.name]
+            try:
+                kwargs[f.name] = float(value)
+            except (TypeError, ValueError):
+                raise ConfigError(f.name, value, "must be a number") from None
+    return MissionConfig(**kwargs)
+
+
+@dataclass(frozen=True)
+class FlightAnalysis:
+    """Everything ``nf-log analyze`` reports and plots."""
+
+    t_s: Array  # (T,)
+    sysids: list[int]
+    q_ne_m: Array  # (T, N, 2)
+    speed_m_s: Array  # (T, N) horizontal speed
+    target_ne_m: Array  # (2,)
+    cfg: MissionConfig
+    metrics: dict[str, Any]  # RunMetrics.as_dict(): the sweep's names
+    series: dict[str, Array]  # eta_d, radial_error, min_distance_m, ... each (T,)
+
+
+def analyze_messages(
+    messages: list[LogMessage],
+    mission: Mapping[str, Any],
+    start_unix_ns: int,
+    *,
+    dt_s: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> FlightAnalysis:
+    """Resample the logged positions and compute the mission metrics."""
+    cfg = mission_config(mission, overrides)
+    tracks = vehicle_tracks(messages, start_unix_ns)
+    t = common_time_base(tracks, dt_s)
+    q, speed = resample(tracks, t)
+    tgt = target_ne_m(messages, start_unix_ns, mission)
+    metrics = trajectory_metrics(t, q, tgt, cfg).as_dict()
+    series = {k: np.asarray(v, dtype=np.float64) for k, v in metric_series(q, tgt, cfg).items()}
+    return FlightAnalysis(t, list(tracks), q, speed, tgt, cfg, metrics, series)
+
+
+def analyze_log(
+    log: FlightLog, *, dt_s: float | None = None, overrides: Mapping[str, Any] | None = None
+) -> FlightAnalysis:
+    return analyze_messages(
+        log.messages, log.mission, log.start_unix_ns, dt_s=dt_s, overrides=overrides
+    )
+
+
+def json_safe(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """Metrics with non-finite floats as None (JSON has no inf/NaN)."""
+    out: dict[str, Any] = {}
+    for k, v in metrics.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            out[k] = None
+        elif isinstance(v, np.generic):
+            out[k] = v.item()
+        else:
+            out[k] = v
+    return out

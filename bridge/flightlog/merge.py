@@ -1,0 +1,129 @@
+"""Merge per-vehicle flight logs into one flight file.
+
+Each bridge logs its own vehicle (``nf-bridge --log``); the harness merges the files when
+the flight ends. Inputs are read with the tolerant reader, so a bridge that was killed
+still contributes everything up to its last chunk.
+
+Rules:
+
+* Messages of all inputs are written in log-time order; equal times keep input order,
+  then per-input order (stable), so per-channel order is preserved.
+* One channel per topic. A topic that appears in several inputs (``/events``,
+  ``/target/state``) becomes one channel; a topic whose schema name differs between inputs
+  raises :class:`TopicTypeError`. Schemas are deduplicated by (name, encoding, data).
+* Metadata: identical records are kept once. The first ``mission`` record wins; a
+  different one from a later input is kept as ``mission_conflict`` (and logged).
+  A ``merge`` record lists the inputs and which were truncated.
+* The output is written to a temporary file beside it and renamed into place.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from bridge.flightlog.errors import LogFormatError, TopicTypeError
+from bridge.flightlog.metadata import LOG_FORMAT, MISSION
+from bridge.flightlog.reader import FlightLog, LogMessage, read_log
+
+log = logging.getLogger(__name__)
+
+_CHUNK_NS = 1_000_000_000
+
+
+def merge_logs(logs: Sequence[FlightLog], names: Sequence[str], out: Path) -> dict[str, int]:
+    """Write ``logs`` merged into ``out``; returns message counts per topic."""
+    if not logs:
+        raise LogFormatError("merge needs at least one input")
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    counts: dict[str, int] = {}
+    try:
+        with open(tmp, "wb") as fh:
+            writer = Writer(fh, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+            writer.start(profile="", library=f"{LOG_FORMAT} merge (mcap-python)")
+            _write_metadata(writer, logs, names)
+            channels = _register(writer, logs, names)
+            tagged: list[tuple[int, int, LogMessage]] = []
+            for i, lg in enumerate(logs):
+                tagged.extend((m.log_time_ns, i, m) for m in lg.messages)
+            tagged.sort(key=lambda x: (x[0], x[1]))
+            chunk_start: int | None = None
+            for t_ns, _, m in tagged:
+                writer.add_message(channels[m.topic], log_time=t_ns, data=m.raw, publish_time=t_ns)
+                counts[m.topic] = counts.get(m.topic, 0) + 1
+                if chunk_start is None:
+                    chunk_start = t_ns
+                elif t_ns - chunk_start >= _CHUNK_NS:
+                    writer.flush()
+                    chunk_start = None
+            writer.finish()
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return counts
+
+
+def _register(writer: Writer, logs: Sequence[FlightLog], names: Sequence[str]) -> dict[str, int]:
+    schema_ids: dict[tuple[str, str, bytes], int] = {}
+    channel_ids: dict[str, int] = {}
+    channel_schema: dict[str, tuple[str, str]] = {}
+    for lg, name in zip(logs, names, strict=True):
+        for topic, info in lg.channels.items():
+            if topic in channel_schema:
+                first_name, first_file = channel_schema[topic]
+                if first_name != info.schema_name:
+                    raise TopicTypeError(topic, f"{first_name} (in {first_file})", info.schema_name)
+                continue
+            key = (info.schema_name, info.schema_encoding, info.schema_data)
+            sid = 0
+            if info.schema_name or info.schema_data:
+                sid = schema_ids.get(key, 0)
+                if sid == 0:
+                    sid = writer.register_schema(
+                        info.schema_name, info.schema_encoding, info.schema_data
+                    )
+                    schema_ids[key] = sid
+            channel_ids[topic] = writer.register_channel(
+                topic, info.message_encoding, sid, info.metadata
+            )
+            channel_schema[topic] = (info.schema_name, name)
+    return channel_ids
+
+
+def _write_metadata(writer: Writer, logs: Sequence[FlightLog], names: Sequence[str]) -> None:
+    seen: list[tuple[str, dict[str, str]]] = []
+    mission: dict[str, str] | None = None
+    for lg, name in zip(logs, names, strict=True):
+        for rec_name, values in lg.metadata:
+            if rec_name == MISSION:
+                if mission is None:
+                    mission = values
+                elif values != mission:
+                    log.warning("merge: %s has a different mission record; kept as conflict", name)
+                    rec_name = "mission_conflict"
+                else:
+                    continue
+            if (rec_name, values) in seen:
+                continue
+            seen.append((rec_name, values))
+            writer.add_metadata(rec_name, values)
+    writer.add_metadata(
+        "merge",
+        {
+            "inputs": json.dumps(list(names)),
+            "truncated": json.dumps([lg.truncated for lg in logs]),
+        },
+    )
+
+
+def merge(inputs: Sequence[str | Path], output: str | Path) -> dict[str, int]:
+    """Merge the MCAP files ``inputs`` into ``output`` (see module docstring)."""
+    paths = [Path(p) for p in inputs]
+    logs = [read_log(p) for p in paths]
+    return merge_logs(logs, [str(p) for p in paths], Path(output))
