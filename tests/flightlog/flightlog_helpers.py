@@ -50,10 +50,9 @@ def static_flight(
     n = q_ne_m.shape[0]
     ids = list(sysids) if sysids is not None else list(range(1, n + 1))
     offsets = list(time_offset_s) if time_offset_s is not None else [0.0] * n
-    m = dict(MISSION if mission is None else mission)
-    m["n"] = n
+    m = dict(MISSION, n=n) if mission is None else dict(mission)
     with FlightLogWriter(out, m, START_NS) as log:
-        steps = int(round(duration_s * rate_hz)) + 1
+        steps = round(duration_s * rate_hz) + 1
         for k in range(steps):
             t = k / rate_hz
             log.target(t, TARGET_NE[0], TARGET_NE[1], m["radius_m"])
@@ -75,5 +74,7 @@ def static_flight_bytes(q_ne_m: np.ndarray, **kw: object) -> bytes:
 
 def eta_d_equal_alpha(bearings_deg: Sequence[float]) -> float:
     """eta_D = 1 - |sum exp(2 j beta)|^2 / N^2 for equal alphas (all on the circle)."""
-    z = sum(complex(math.cos(2 * math.radians(b)), math.sin(2 * math.radians(b))) for b in bearings_deg)
+    z = sum(
+        complex(math.cos(2 * math.radians(b)), math.sin(2 * math.radians(b))) for b in bearings_deg
+    )
     return 1.0 - abs(z) ** 2 / len(bearings_deg) ** 2

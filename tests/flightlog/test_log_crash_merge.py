@@ -1,0 +1,170 @@
+"""Crash safety (a real writer process killed with SIGKILL) and merging per-vehicle logs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from flightlog_helpers import MISSION, START_NS, circle_positions, static_flight
+from mcap.exceptions import EndOfFile, McapError
+from mcap.reader import NonSeekingReader, make_reader
+
+from bridge.flightlog import FlightLogWriter, TopicTypeError
+from bridge.flightlog import schemas as sch
+from bridge.flightlog.errors import LogFormatError
+from bridge.flightlog.merge import merge
+from bridge.flightlog.reader import read_log
+
+DT_S = 0.01
+# The child writes one state per 10 ms of sim time as fast as it can (paced lightly so the
+# file grows steadily), 0.1 s chunks; the parent kills it once enough chunks are on disk.
+CHILD = f"""
+import sys, time
+from bridge.flightlog import FlightLogWriter
+log = FlightLogWriter(sys.argv[1], {MISSION!r}, {START_NS}, chunk_duration_s=0.1)
+k = 0
+while True:
+    log.vehicle_state(1, k * {DT_S}, north_m=float(k), east_m=0.0, down_m=-20.0)
+    k += 1
+    if k % 50 == 0:
+        time.sleep(0.002)
+"""
+
+
+@pytest.fixture
+def writer_child(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[bytes], Path]]:
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stderr=subprocess.PIPE)
+    try:
+        yield proc, path
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        assert proc.stderr is not None
+        proc.stderr.close()
+
+
+def _count_readable(path: Path) -> int:
+    try:
+        return len(read_log(path).messages)
+    except LogFormatError:  # not created yet, or header not yet on disk
+        return 0
+
+
+def test_sigkill_mid_write_is_readable_up_to_last_chunk(writer_child) -> None:
+    proc, path = writer_child
+    deadline = time.monotonic() + 30.0
+    while _count_readable(path) < 2000:
+        assert proc.poll() is None, "writer died on its own"
+        assert time.monotonic() < deadline, "writer produced too little in 30 s"
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+
+    # 1. the mcap library's own streaming reader: messages until the torn tail
+    north = []
+    with open(path, "rb") as fh:
+        reader = NonSeekingReader(fh)
+        try:
+            for _schema, channel, msg in reader.iter_messages(log_time_order=False):
+                assert channel.topic == "/vehicle/1/state"
+                north.append(json.loads(msg.data)["north_m"])
+        except EndOfFile:
+            pass  # no footer: the file ends in (or right after) the last chunk
+    assert len(north) >= 2000
+    # a contiguous prefix: nothing lost before the last chunk
+    assert north == [float(k) for k in range(len(north))]
+
+    # 2. our tolerant reader agrees and flags the file
+    log = read_log(path)
+    assert log.truncated
+    assert [m.data["north_m"] for m in log.messages] == north
+    assert log.mission["radius_m"] == 50.0
+    times = [m.log_time_ns for m in log.messages]
+    assert times == sorted(times)
+    assert times[-1] - times[0] == pytest.approx((len(north) - 1) * DT_S * 1e9, abs=1)
+
+    # 3. the seeking reader refuses (no summary) - which is why read_log exists
+    with open(path, "rb") as fh, pytest.raises(McapError):
+        make_reader(fh).get_summary()
+
+
+def test_merge_orders_by_log_time_and_keeps_everything(tmp_path: Path) -> None:
+    q = circle_positions([0, 120, 240], [50.0] * 3)
+    mission = dict(MISSION, n=3)
+    inputs = []
+    for j in range(3):
+        p = tmp_path / f"v{j + 1}.mcap"
+        # each vehicle sampled at its own phase so the merged order interleaves
+        static_flight(
+            p,
+            q[j : j + 1],
+            duration_s=2.0,
+            sysids=[j + 1],
+            time_offset_s=[0.03 * j],
+            mission=mission,
+        )
+        inputs.append(p)
+    with FlightLogWriter(tmp_path / "events.mcap", mission, START_NS) as log:
+        log.event(0.5, "info", None, "harness: all bridges up")
+    inputs.append(tmp_path / "events.mcap")
+    out = tmp_path / "flight.mcap"
+    counts = merge(inputs, out)
+    assert counts["/vehicle/1/state"] == counts["/vehicle/3/state"] == 21
+    assert counts["/target/state"] == 63  # every bridge logged the target
+    assert counts["/events"] == 1
+
+    with open(out, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = [c.topic for c in summary.channels.values()]
+        assert len(topics) == len(set(topics))  # one channel per topic
+        names = [s.name for s in summary.schemas.values()]
+        assert len(names) == len(set(names))  # one schema record per type
+        file_order = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert file_order == sorted(file_order)
+    assert len(file_order) == sum(counts.values())
+    assert "mission" in meta and "mission_conflict" not in meta
+    assert meta["mission"]["n"] == "3"
+    assert json.loads(meta["merge"]["truncated"]) == [False] * 4
+    merged = read_log(out)
+    v2 = [m for m in merged.messages if m.topic == "/vehicle/2/state"]
+    assert [m.log_time_ns for m in v2] == [
+        START_NS + round((0.1 * k + 0.03) * 1e9) for k in range(21)
+    ]
+    np.testing.assert_allclose([v2[0].data["north_m"], v2[0].data["east_m"]], q[1])
+
+
+def test_merge_refuses_conflicting_topic_types(tmp_path: Path) -> None:
+    for name, schema in (("a", sch.TARGET_STATE), ("b", sch.VEHICLE_STATE)):
+        with FlightLogWriter(tmp_path / f"{name}.mcap", MISSION, START_NS) as log:
+            log.write("/x", schema, 0.0, {"t_s": 0.0})
+    with pytest.raises(TopicTypeError):
+        merge([tmp_path / "a.mcap", tmp_path / "b.mcap"], tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_merge_accepts_a_truncated_input(tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    static_flight(full, circle_positions([0], [50.0]), duration_s=3.0, sysids=[1])
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    static_flight(tmp_path / "v2.mcap", circle_positions([90], [50.0]), duration_s=3.0, sysids=[2])
+    out = tmp_path / "flight.mcap"
+    counts = merge([cut, tmp_path / "v2.mcap"], out)
+    assert 0 < counts["/vehicle/1/state"] < 31
+    assert counts["/vehicle/2/state"] == 31
+    assert json.loads(dict(read_log(out).metadata)["merge"]["truncated"]) == [True, False]
