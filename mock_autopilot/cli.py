@@ -1,0 +1,235 @@
+"""``mock-autopilot``: simulated PX4 / ArduPilot vehicles speaking MAVLink 2 over UDP."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import sys
+from collections.abc import Sequence
+
+from bridge.errors import BridgeError, ConfigError
+from mock_autopilot.config import MAX_VEHICLES, MockConfig
+from mock_autopilot.errors import PortInUseError
+from mock_autopilot.server import MockServer, run
+
+__all__ = ["build_parser", "config_from_args", "main"]
+
+log = logging.getLogger("mock_autopilot")
+
+EXIT_CONFIG = 2
+EXIT_PORT = 3
+
+
+def _floats(text: str, n: int, name: str) -> tuple[float, ...]:
+    parts = text.split(",")
+    if len(parts) != n:
+        raise ConfigError(name, text, f"expected {n} comma-separated numbers")
+    try:
+        return tuple(float(p) for p in parts)
+    except ValueError:
+        raise ConfigError(name, text, "not a number") from None
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise ConfigError("param", text, "expected NAME=VALUE", "e.g. --param COM_OF_LOSS_T=2")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise ConfigError("param", text, "value is not a number") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mock-autopilot",
+        description=(
+            "Simulate N multirotors that speak MAVLink 2 over UDP like PX4 SITL or "
+            "ArduPilot Copter SITL. Instance i has system id SYSID_BASE+i, sends to "
+            "127.0.0.1:(BASE_PORT+i) from local port BASE_PORT+40+i, and answers "
+            "whoever talks to it there. All times (time_boot_ms, timeouts, telemetry "
+            "rates) are simulated time, which runs SPEED times faster than the wall clock."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    g = p.add_argument_group("vehicles and ports")
+    g.add_argument(
+        "--vehicles", type=int, default=1, help=f"number of vehicles (1..{MAX_VEHICLES})"
+    )
+    g.add_argument(
+        "--personality",
+        choices=["px4", "ardupilot"],
+        default="px4",
+        help="autopilot behaviour: PX4 v1.16 multicopter or ArduPilot Copter 4.x",
+    )
+    g.add_argument(
+        "--base-port",
+        type=int,
+        default=14540,
+        help="offboard port of instance 0 (instance i: BASE_PORT+i)",
+    )
+    g.add_argument(
+        "--gcs-port",
+        type=int,
+        default=14550,
+        help="also stream every vehicle to 127.0.0.1:GCS_PORT (0 = off)",
+    )
+    g.add_argument(
+        "--target-host",
+        default="127.0.0.1",
+        help="host the vehicles stream to before a peer has spoken",
+    )
+    g.add_argument("--bind-host", default="0.0.0.0", help="local address the sockets bind to")
+    g.add_argument("--sysid-base", type=int, default=1, help="system id of instance 0")
+    g = p.add_argument_group("simulation")
+    g.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="simulation speed factor (simulated seconds per wall second)",
+    )
+    g.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="exit after this many simulated seconds (default: run until signalled)",
+    )
+    g.add_argument(
+        "--home",
+        default="47.397742,8.545594,488.0",
+        help="LAT,LON,ALT (deg, deg, m AMSL) of instance 0's home",
+    )
+    g.add_argument(
+        "--spacing-m", type=float, default=10.0, help="distance between neighbouring homes (m)"
+    )
+    g.add_argument(
+        "--layout",
+        choices=["line", "grid"],
+        default="line",
+        help="homes on a line (towards --line-bearing) or a square grid (N rows, E cols)",
+    )
+    g.add_argument(
+        "--line-bearing",
+        type=float,
+        default=90.0,
+        help="bearing of the line of homes, degrees from north (90 = east)",
+    )
+    g.add_argument("--seed", type=int, default=0, help="seed of the noise generators")
+    g.add_argument(
+        "--telemetry-hz",
+        type=float,
+        default=None,
+        help="rate of LOCAL_POSITION_NED and GLOBAL_POSITION_INT (simulated Hz; "
+        "default: the personality's, PX4 50, ArduPilot 2 until asked)",
+    )
+    g = p.add_argument_group("dynamics and faults")
+    g.add_argument(
+        "--tau-s",
+        type=float,
+        default=0.0,
+        help="first-order velocity time constant (s); 0 = single integrator",
+    )
+    g.add_argument("--wind", default="0,0", help="constant wind drift N,E (m/s) while airborne")
+    g.add_argument(
+        "--pos-noise-m",
+        type=float,
+        default=0.0,
+        help="std. dev. of Gaussian noise on reported positions (m, per axis)",
+    )
+    g.add_argument(
+        "--ekf-init-s",
+        type=float,
+        default=None,
+        help="estimator initialisation time after boot (simulated s; default PX4 1, ArduPilot 5)",
+    )
+    g.add_argument(
+        "--failsafe",
+        choices=["hold", "land"],
+        default="hold",
+        help="PX4 action when offboard setpoints stop for COM_OF_LOSS_T",
+    )
+    g.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a personality parameter at boot (repeatable)",
+    )
+    p.add_argument(
+        "--log-level",
+        default="WARNING",
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        help="log verbosity (stderr)",
+    )
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> MockConfig:
+    lat, lon, alt = _floats(args.home, 3, "home")
+    wind_n, wind_e = _floats(args.wind, 2, "wind")
+    return MockConfig(
+        vehicles=args.vehicles,
+        personality=args.personality,
+        base_port=args.base_port,
+        gcs_port=args.gcs_port,
+        target_host=args.target_host,
+        bind_host=args.bind_host,
+        speed=args.speed,
+        home_lat_deg=lat,
+        home_lon_deg=lon,
+        home_alt_m=alt,
+        spacing_m=args.spacing_m,
+        layout=args.layout,
+        line_bearing_deg=args.line_bearing,
+        seed=args.seed,
+        sysid_base=args.sysid_base,
+        tau_s=args.tau_s,
+        wind_ne_m_s=(wind_n, wind_e),
+        pos_noise_m=args.pos_noise_m,
+        ekf_init_s=args.ekf_init_s,
+        failsafe=args.failsafe,
+        telemetry_hz=args.telemetry_hz,
+        duration_s=args.duration,
+        param_overrides=tuple(_param(t) for t in args.param),
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+    try:
+        cfg = config_from_args(args)
+    except ConfigError as exc:
+        print(f"mock-autopilot: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+
+    def ready(server: MockServer) -> None:
+        log.info(
+            "%d %s vehicle(s) up: sysid %d.., sending to %s:%d.., from port %d.., speed %g",
+            cfg.vehicles,
+            cfg.personality,
+            cfg.sysid_base,
+            cfg.target_host,
+            cfg.base_port,
+            cfg.base_port + 40,
+            cfg.speed,
+        )
+
+    try:
+        asyncio.run(run(cfg, ready))
+    except PortInUseError as exc:
+        print(f"mock-autopilot: error: {exc}", file=sys.stderr)
+        return EXIT_PORT
+    except BridgeError as exc:
+        print(f"mock-autopilot: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except KeyboardInterrupt:
+        return 0
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,228 @@
+"""The asyncio UDP shell around the pure :class:`~mock_autopilot.vehicle.Vehicle` cores.
+
+One process serves all N vehicles: one event loop, one datagram endpoint per vehicle
+(bound to ``base_port + 40 + i``), one scheduler that wakes at the earliest telemetry
+deadline of any vehicle. A single loop keeps every vehicle on the same simulation clock
+and costs one process instead of N, which is what lets 32 vehicles at 50 Hz keep real
+time on two shared cores (docs/mock_autopilot.md has the figures).
+
+Addressing: a vehicle streams to ``target_host:(base_port + i)`` and, when enabled, to
+``target_host:gcs_port``. When a valid MAVLink 2 message that is not addressed to another
+system arrives from some address, that address becomes the vehicle's offboard peer
+(PX4 SITL behaves the same: it replies to whoever talks to it). Each peer address gets
+its own codec (parser buffer, outgoing sequence numbers).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import logging
+import signal
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from bridge.mavlink.codec import MavlinkCodec
+from mock_autopilot.clock import SimClock
+from mock_autopilot.config import MockConfig
+from mock_autopilot.errors import PortInUseError
+from mock_autopilot.vehicle import Vehicle
+
+__all__ = ["MockServer", "run"]
+
+log = logging.getLogger(__name__)
+
+Addr = tuple[str, int]
+#: Messages of one step are packed into datagrams up to this size (like PX4 does).
+MAX_DATAGRAM = 1400
+#: The scheduler never sleeps longer than this (wall s), so stop requests are prompt.
+MAX_SLEEP_S = 0.05
+#: Peer codecs kept per vehicle before the oldest is dropped (bounded under floods).
+MAX_PEERS = 16
+
+
+class VehicleEndpoint(asyncio.DatagramProtocol):
+    """One vehicle's socket: decode inbound, feed the core, encode and send outbound."""
+
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        now_s: Callable[[], float],
+        offboard_addr: Addr,
+        gcs_addr: Addr | None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.now_s = now_s
+        self.offboard_addr = offboard_addr
+        self.gcs_addr = gcs_addr
+        self.transport: asyncio.DatagramTransport | None = None
+        self._codecs: dict[Addr, MavlinkCodec] = {}
+        self.rx_datagrams = 0
+        self.rx_errors = 0
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]  # a datagram transport
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable from a peer that is not listening yet: expected.
+        log.debug("vehicle %d: socket error %s", self.vehicle.cfg.sysid, exc)
+
+    def _codec(self, addr: Addr) -> MavlinkCodec:
+        codec = self._codecs.get(addr)
+        if codec is None:
+            if len(self._codecs) >= MAX_PEERS:
+                oldest = next(iter(self._codecs))
+                if oldest not in (self.offboard_addr, self.gcs_addr):
+                    del self._codecs[oldest]
+            v = self.vehicle.cfg
+            codec = MavlinkCodec(v.sysid, v.compid, accept_mavlink1=False)
+            self._codecs[addr] = codec
+        return codec
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.rx_datagrams += 1
+        peer: Addr = (str(addr[0]), int(addr[1]))
+        codec = self._codec(peer)
+        before = codec.rx_errors
+        msgs = codec.parse_buffer(data)
+        self.rx_errors += codec.rx_errors - before
+        if not msgs:
+            return
+        out: list[Any] = []
+        me = self.vehicle.cfg
+        now = self.now_s()
+        for msg in msgs:
+            if msg.get_srcSystem() == me.sysid and msg.get_srcComponent() == me.compid:
+                continue  # our own echo (e.g. a loopback) or a clash; never act on it
+            target = getattr(msg, "target_system", 0)
+            if target in (0, me.sysid) and peer != self.gcs_addr and peer != self.offboard_addr:
+                log.info("vehicle %d: offboard peer is now %s:%d", me.sysid, *peer)
+                self.offboard_addr = peer
+            out.extend(self.vehicle.handle(msg, now))
+        if out:
+            self.send(out, extra=peer)
+
+    def destinations(self) -> list[Addr]:
+        dests = [self.offboard_addr]
+        if self.gcs_addr is not None and self.gcs_addr != self.offboard_addr:
+            dests.append(self.gcs_addr)
+        return dests
+
+    def send(self, msgs: Iterable[Any], extra: Addr | None = None) -> None:
+        if self.transport is None or self.transport.is_closing():
+            return
+        msgs = list(msgs)
+        dests = self.destinations()
+        if extra is not None and extra not in dests:
+            dests.append(extra)
+        for dest in dests:
+            codec = self._codec(dest)
+            chunk = bytearray()
+            for msg in msgs:
+                frame = codec.encode(msg)
+                if chunk and len(chunk) + len(frame) > MAX_DATAGRAM:
+                    self.transport.sendto(bytes(chunk), dest)
+                    chunk = bytearray()
+                chunk += frame
+            if chunk:
+                self.transport.sendto(bytes(chunk), dest)
+
+
+class MockServer:
+    """Owns the vehicles, their endpoints and the simulation clock."""
+
+    def __init__(self, cfg: MockConfig, wall0_s: float | None = None) -> None:
+        self.cfg = cfg
+        self.clock = SimClock(time.monotonic() if wall0_s is None else wall0_s, cfg.speed)
+        unix_us = int(time.time() * 1e6)
+        self.vehicles = [
+            Vehicle(cfg.vehicle_config(i, unix_start_us=unix_us), now_s=0.0)
+            for i in range(cfg.vehicles)
+        ]
+        self.endpoints: list[VehicleEndpoint] = []
+
+    def now_s(self) -> float:
+        return self.clock.sim(time.monotonic())
+
+    async def open(self) -> None:
+        """Bind every vehicle's socket; :class:`PortInUseError` (all closed) if one fails."""
+        loop = asyncio.get_running_loop()
+        cfg = self.cfg
+        gcs = (cfg.target_host, cfg.gcs_port) if cfg.gcs_port else None
+        try:
+            for i, vehicle in enumerate(self.vehicles):
+                port = cfg.local_port(i)
+                ep = VehicleEndpoint(
+                    vehicle, self.now_s, (cfg.target_host, cfg.offboard_port(i)), gcs
+                )
+                try:
+                    await loop.create_datagram_endpoint(
+                        _factory(ep), local_addr=(cfg.bind_host, port)
+                    )
+                except OSError as exc:
+                    reason = "address already in use" if exc.errno == errno.EADDRINUSE else str(exc)
+                    raise PortInUseError(cfg.bind_host, port, i, reason) from exc
+                self.endpoints.append(ep)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for ep in self.endpoints:
+            if ep.transport is not None:
+                ep.transport.close()
+        self.endpoints.clear()
+
+    def tick(self) -> float:
+        """Step every vehicle to now, send what is due; return the wall sleep until next."""
+        now = self.now_s()
+        deadline = float("inf")
+        for ep in self.endpoints:
+            out = ep.vehicle.step(now)
+            if out:
+                ep.send(out)
+            deadline = min(deadline, ep.vehicle.next_deadline())
+        wait = self.clock.wall(deadline) - time.monotonic()
+        return min(max(wait, 0.0), MAX_SLEEP_S)
+
+    async def serve(self, stop: asyncio.Event) -> None:
+        """Run until ``stop`` is set or the simulated ``duration_s`` has passed."""
+        end = self.cfg.duration_s
+        while not stop.is_set():
+            wait = self.tick()
+            if end is not None and self.now_s() >= end:
+                break
+            if wait > 0.0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=wait)
+            else:
+                await asyncio.sleep(0)
+
+
+def _factory(ep: VehicleEndpoint) -> Callable[[], VehicleEndpoint]:
+    return lambda: ep
+
+
+async def run(cfg: MockConfig, ready: Callable[[MockServer], None] | None = None) -> None:
+    """Open, serve until SIGINT/SIGTERM (or ``duration_s``), close. Raises on bind errors."""
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+            installed.append(sig)
+        except (NotImplementedError, RuntimeError):  # not the main thread
+            pass
+    server = MockServer(cfg)
+    try:
+        await server.open()
+        if ready is not None:
+            ready(server)
+        await server.serve(stop)
+    finally:
+        server.close()
+        for sig in installed:
+            loop.remove_signal_handler(sig)

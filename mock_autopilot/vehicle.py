@@ -1,0 +1,928 @@
+"""One simulated vehicle as a pure state machine: ``handle(msg, now_s)`` and ``step(now_s)``.
+
+Both take the simulation time in seconds and return the MAVLink messages (pymavlink
+objects, not yet encoded) the vehicle sends in response. Nothing here reads a clock,
+touches a socket or sleeps, so tests drive it with a hand-advanced clock.
+
+Behaviour reproduced (see docs/mock_autopilot.md for the full table):
+
+* Modes and DO_SET_MODE per :mod:`bridge.mavlink.autopilots`.
+* PX4 offboard: on the ground OFFBOARD is accepted without setpoints but arming is
+  refused (TEMPORARILY_REJECTED) until a >= 2 Hz setpoint stream flows; in flight,
+  without a stream, DO_SET_MODE OFFBOARD is ACKed ACCEPTED and the mode does not change;
+  OFFBOARD is left COM_OF_LOSS_T after the last setpoint for the COM_OBL_RC_ACT action
+  (hold, or land when 4). NAV_TAKEOFF climbs to MIS_TAKEOFF_ALT then holds.
+  Auto-disarm COM_DISARM_PRFLT after arming without takeoff, COM_DISARM_LAND after landing.
+* ArduPilot Copter: EKF initialisation for ``ekf_init_s`` after boot (EKF_STATUS_REPORT
+  without POS_HORIZ_ABS, CONST_POS_MODE set); position modes (GUIDED, LOITER, RTL)
+  refused with FAILED before it; arming accepted, NAV_TAKEOFF refused with FAILED unless
+  GUIDED, armed and EKF ready; takeoff to param7 metres; velocity ignored while disarmed
+  or landed; velocity zeroed GUID_TIMEOUT after the last one; auto-disarm DISARM_DELAY
+  after arming without takeoff.
+* Every COMMAND_LONG/COMMAND_INT addressed to us gets exactly one COMMAND_ACK, in the
+  same call (so within any latency bound the shell keeps).
+* Input that is not for us (other target system/component), setpoints in a frame or
+  type_mask the personality does not accept, and non-finite numbers are ignored; the
+  setpoint cases produce one STATUSTEXT warning per distinct cause.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+import pymap3d
+
+from bridge.mavlink.autopilots import (
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_BODY_OFFSET_NED,
+    TYPE_MASK_POSITION,
+    SetpointKind,
+    classify_type_mask,
+    uses_yaw,
+    uses_yaw_rate,
+)
+from bridge.mavlink.codec import mavlink2
+from mock_autopilot import physics
+from mock_autopilot.params import ParamStore, decode_param, encode_param
+from mock_autopilot.personality import Personality
+from mock_autopilot.streams import StreamScheduler
+
+__all__ = ["LandedState", "Setpoint", "Vehicle", "VehicleConfig"]
+
+log = logging.getLogger(__name__)
+
+Msg = Any  # a pymavlink MAVLink_message
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_SEVERITY
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+# MAV_CMD
+CMD_NAV_RTL, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
+CMD_DO_SET_MODE, CMD_ARM_DISARM = 176, 400
+CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL = 510, 511
+CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES = 512, 520
+FORCE_MAGIC = 21196
+
+MAV_TYPE_QUADROTOR = 2
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
+
+_SENSORS = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+)
+_GPS = mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+_PREARM = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+
+_EKF_READY = (
+    mavlink2.EKF_ATTITUDE
+    | mavlink2.EKF_VELOCITY_HORIZ
+    | mavlink2.EKF_VELOCITY_VERT
+    | mavlink2.EKF_POS_HORIZ_REL
+    | mavlink2.EKF_POS_HORIZ_ABS
+    | mavlink2.EKF_POS_VERT_ABS
+    | mavlink2.EKF_PRED_POS_HORIZ_REL
+    | mavlink2.EKF_PRED_POS_HORIZ_ABS
+)
+_EKF_INIT = (
+    mavlink2.EKF_ATTITUDE
+    | mavlink2.EKF_VELOCITY_VERT
+    | mavlink2.EKF_POS_VERT_ABS
+    | mavlink2.EKF_CONST_POS_MODE
+)
+
+#: Integration grid (simulated s): physics is advanced in steps ending on multiples of
+#: this, whatever the wall-clock tick pattern, so --speed does not change the result.
+GRID_S = 0.01
+#: Position-hold gain (1/s) of the hold/position controllers.
+HOLD_GAIN_1_S = 1.0
+#: A setpoint stream counts as flowing when >= 2 arrived in the last second and the
+#: newest is at most 0.5 s old (PX4 needs >= 2 Hz).
+STREAM_WINDOW_S = 1.0
+STREAM_MAX_AGE_S = 0.5
+#: Horizontal RTL speed (m/s) and arrival radius (m).
+RTL_SPEED_M_S = 5.0
+RTL_ARRIVED_M = 0.5
+
+
+class LandedState(IntEnum):
+    """MAV_LANDED_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Everything one simulated vehicle needs; built and validated at the CLI edge."""
+
+    personality: Personality
+    sysid: int = 1
+    compid: int = 1
+    instance: int = 0
+    home_lat_deg: float = 47.397742
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    tau_s: float = 0.0
+    wind_ne_m_s: tuple[float, float] = (0.0, 0.0)
+    pos_noise_m: float = 0.0
+    ekf_init_s: float | None = None
+    failsafe: str = "hold"
+    telemetry_hz: float | None = None
+    seed: int = 0
+    unix_start_us: int = 0
+    param_overrides: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass
+class Setpoint:
+    """The active SET_POSITION_TARGET_LOCAL_NED, converted to the local NED frame."""
+
+    kind: SetpointKind
+    frame: int
+    type_mask: int
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    yaw_rad: float | None
+    yaw_rate_rad_s: float
+    received_s: float
+
+
+@dataclass
+class _Hold:
+    north_m: float = 0.0
+    east_m: float = 0.0
+    down_m: float = 0.0
+
+
+@dataclass
+class _Counters:
+    """For tests and the log: what the vehicle ignored and why."""
+
+    ignored_not_for_us: int = 0
+    ignored_setpoints: int = 0
+    commands: int = 0
+    setpoints: int = 0
+    by_reason: dict[str, int] = field(default_factory=dict)
+
+
+class Vehicle:
+    """A simulated multirotor with one autopilot personality. See the module docstring."""
+
+    def __init__(self, cfg: VehicleConfig, now_s: float = 0.0) -> None:
+        self.cfg = cfg
+        self.p = cfg.personality
+        self.ap = cfg.personality.autopilot
+        overrides = dict(cfg.param_overrides)
+        overrides.setdefault(self.ap.sysid_param, cfg.sysid)
+        if self.p.name == "px4":
+            overrides.setdefault("COM_OBL_RC_ACT", 4 if cfg.failsafe == "land" else 5)
+        self.params = ParamStore(self.p.params, overrides)
+        self.boot_s = now_s
+        self.t_s = now_s
+        self.state = physics.VehicleState()
+        self.mode = self.p.boot_mode
+        self.armed = False
+        self.landed = LandedState.ON_GROUND
+        self.setpoint: Setpoint | None = None
+        self.hold = _Hold()
+        self.counters = _Counters()
+        self._setpoint_times: deque[float] = deque(maxlen=64)
+        self._armed_s = 0.0
+        self._touchdown_s: float | None = None
+        self._took_off = False
+        self._takeoff_down_m = 0.0
+        self._rtl_phase = ""
+        self._warned: set[str] = set()
+        self._guided_zeroed = False
+        self._rng = np.random.default_rng([cfg.seed, cfg.instance])
+        self.ekf_init_s = (
+            cfg.ekf_init_s if cfg.ekf_init_s is not None else self.p.ekf_init_default_s
+        )
+        rates = dict(self.p.rates_hz)
+        if cfg.telemetry_hz is not None:
+            for name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+                rates[name] = cfg.telemetry_hz
+        self.streams = StreamScheduler(rates, now_s)
+        self._outbox: list[Msg] = []
+        self._handlers = {
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "TIMESYNC": self._on_timesync,
+            "SET_MODE": self._on_set_mode_msg,
+        }
+
+    # ------------------------------------------------------------------ public API
+    def handle(self, msg: Msg, now_s: float) -> list[Msg]:
+        """Process one decoded inbound message at simulated time ``now_s``."""
+        self._advance(now_s)
+        handler = self._handlers.get(msg.get_type())
+        if handler is not None:
+            handler(msg, now_s)
+        return self._flush()
+
+    def step(self, now_s: float) -> list[Msg]:
+        """Advance to ``now_s``: physics, timers, failsafes; return due telemetry."""
+        self._advance(now_s)
+        noise: tuple[float, float, float] | None = None
+        for name in self.streams.due(now_s):
+            if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") and noise is None:
+                noise = self._noise()
+            built = self._build(name, now_s, noise)
+            if built is not None:
+                self._outbox.append(built)
+        return self._flush()
+
+    def next_deadline(self) -> float:
+        """Simulated time of the next due stream (the shell sleeps until then)."""
+        return self.streams.next_deadline()
+
+    @property
+    def time_boot_ms(self) -> int:
+        return round((self.t_s - self.boot_s) * 1000.0) & 0xFFFFFFFF
+
+    def ekf_ready(self, now_s: float) -> bool:
+        return now_s - self.boot_s >= self.ekf_init_s
+
+    def stream_flowing(self, now_s: float) -> bool:
+        """True if offboard setpoints arrive at >= 2 Hz (see STREAM_* constants)."""
+        recent = [t for t in self._setpoint_times if now_s - t <= STREAM_WINDOW_S]
+        return len(recent) >= 2 and now_s - recent[-1] <= STREAM_MAX_AGE_S
+
+    # ------------------------------------------------------------------ time advance
+    def _advance(self, now_s: float) -> None:
+        while self.t_s < now_s - 1e-12:
+            grid_next = (math.floor(self.t_s / GRID_S + 1e-9) + 1) * GRID_S
+            t_next = min(grid_next, now_s)
+            self._integrate(t_next - self.t_s, t_next)
+            self.t_s = t_next
+            self._timers(self.t_s)
+
+    def _integrate(self, dt_s: float, t_end_s: float) -> None:
+        cmd = self._command(dt_s, t_end_s)
+        was_on_ground = self.state.on_ground
+        physics.advance(
+            self.state,
+            cmd,
+            dt_s,
+            tau_s=self.cfg.tau_s,
+            wind_ne_m_s=self.cfg.wind_ne_m_s if not was_on_ground else (0.0, 0.0),
+        )
+        if self.state.on_ground and not was_on_ground:
+            self.landed = LandedState.ON_GROUND
+            self._touchdown_s = t_end_s
+            self._say(SEV_INFO, "Landing detected")
+        elif not self.state.on_ground and self.landed == LandedState.ON_GROUND:
+            self.landed = LandedState.IN_AIR
+            self._took_off = True
+
+    def _limits(self) -> dict[str, float]:
+        if self.p.name == "px4":
+            return {
+                "v_max_xy_m_s": self.params["MPC_XY_VEL_MAX"],
+                "v_max_up_m_s": self.params["MPC_Z_VEL_MAX_UP"],
+                "v_max_down_m_s": self.params["MPC_Z_VEL_MAX_DN"],
+            }
+        return {
+            "v_max_xy_m_s": self.params["WPNAV_SPEED"] / 100.0,
+            "v_max_up_m_s": self.params["WPNAV_SPEED_UP"] / 100.0,
+            "v_max_down_m_s": self.params["WPNAV_SPEED_DN"] / 100.0,
+        }
+
+    def _takeoff_speed(self) -> float:
+        if self.p.name == "px4":
+            return self.params["MPC_TKO_SPEED"]
+        return self.params["WPNAV_SPEED_UP"] / 100.0
+
+    def _land_speed(self) -> float:
+        if self.p.name == "px4":
+            return self.params["MPC_LAND_SPEED"]
+        return self.params["LAND_SPEED"] / 100.0
+
+    def _hold_velocity(self) -> tuple[float, float, float]:
+        s, h = self.state, self.hold
+        return (
+            HOLD_GAIN_1_S * (h.north_m - s.north_m),
+            HOLD_GAIN_1_S * (h.east_m - s.east_m),
+            HOLD_GAIN_1_S * (h.down_m - s.down_m),
+        )
+
+    def _command(self, dt_s: float, t_s: float) -> physics.Command:
+        lim = self._limits()
+        if not self.armed:
+            return physics.Command(**lim)
+        s = self.state
+        if self.landed == LandedState.TAKEOFF:
+            remaining = s.down_m - self._takeoff_down_m
+            vd = -min(self._takeoff_speed(), max(remaining, 0.0) / dt_s)
+            vn, ve, _ = self._hold_velocity()
+            return physics.Command(vn, ve, vd, **lim)
+        if self.mode == self.ap.land_mode or self.landed == LandedState.LANDING:
+            vn, ve, _ = self._hold_velocity()
+            return physics.Command(vn, ve, self._land_speed(), **lim)
+        if self.mode == self.ap.rtl_mode:
+            return self._rtl_command(lim)
+        if self.mode == self.ap.offboard_mode and self.setpoint is not None:
+            if self.p.name == "ardupilot" and self.landed == LandedState.ON_GROUND:
+                return physics.Command(**lim)
+            return self._setpoint_command(self.setpoint, lim)
+        if self.landed == LandedState.ON_GROUND:
+            return physics.Command(**lim)
+        vn, ve, vd = self._hold_velocity()
+        return physics.Command(vn, ve, vd, **lim)
+
+    def _setpoint_command(self, sp: Setpoint, lim: dict[str, float]) -> physics.Command:
+        s = self.state
+        vn, ve, vd = sp.vel_ned_m_s
+        if sp.kind in (SetpointKind.POSITION, SetpointKind.POSITION_VELOCITY):
+            pn, pe, pd = sp.pos_ned_m
+            ff = sp.kind == SetpointKind.POSITION_VELOCITY
+            vn = (vn if ff else 0.0) + HOLD_GAIN_1_S * (pn - s.north_m)
+            ve = (ve if ff else 0.0) + HOLD_GAIN_1_S * (pe - s.east_m)
+            vd = (vd if ff else 0.0) + HOLD_GAIN_1_S * (pd - s.down_m)
+        yaw_rate = sp.yaw_rate_rad_s if uses_yaw_rate(sp.type_mask) else 0.0
+        return physics.Command(vn, ve, vd, yaw_rad=sp.yaw_rad, yaw_rate_rad_s=yaw_rate, **lim)
+
+    def _rtl_command(self, lim: dict[str, float]) -> physics.Command:
+        s = self.state
+        dist = math.hypot(s.north_m, s.east_m)
+        if dist <= RTL_ARRIVED_M:
+            return physics.Command(-s.north_m, -s.east_m, self._land_speed(), **lim)
+        speed = min(RTL_SPEED_M_S, lim["v_max_xy_m_s"], dist * HOLD_GAIN_1_S)
+        return physics.Command(-s.north_m / dist * speed, -s.east_m / dist * speed, 0.0, **lim)
+
+    # ------------------------------------------------------------------ timers
+    def _timers(self, now_s: float) -> None:
+        s = self.state
+        if self.landed == LandedState.TAKEOFF and s.down_m <= self._takeoff_down_m + 1e-6:
+            self.landed = LandedState.IN_AIR
+            self._set_hold_here()
+            if self.p.name == "px4":
+                self._set_mode(self.ap.hold_mode, "takeoff complete")
+        if self.p.name == "px4":
+            self._px4_timers(now_s)
+        else:
+            self._ardupilot_timers(now_s)
+
+    def _px4_timers(self, now_s: float) -> None:
+        if self.mode == "OFFBOARD" and self.armed and self.setpoint is not None:
+            age = now_s - self.setpoint.received_s
+            if age > self.params["COM_OF_LOSS_T"]:
+                self._offboard_lost(now_s)
+        elif self.mode == "OFFBOARD" and self.armed and self.setpoint is None:
+            self._offboard_lost(now_s)
+        if self.armed and self.landed == LandedState.ON_GROUND:
+            if not self._took_off and now_s - self._armed_s >= self.params["COM_DISARM_PRFLT"]:
+                self._disarm("auto preflight disarming")
+            elif (
+                self._took_off
+                and self._touchdown_s is not None
+                and now_s - self._touchdown_s >= self.params["COM_DISARM_LAND"]
+            ):
+                self._disarm("landed")
+
+    def _offboard_lost(self, now_s: float) -> None:
+        action = int(self.params["COM_OBL_RC_ACT"])
+        target = self.ap.land_mode if action == 4 else self.ap.hold_mode
+        self._say(SEV_CRITICAL, f"Failsafe: no offboard, activating {target}")
+        log.warning("vehicle %d: offboard lost at t=%.3f s, %s", self.cfg.sysid, now_s, target)
+        self._set_mode(target, "offboard loss")
+
+    def _ardupilot_timers(self, now_s: float) -> None:
+        sp = self.setpoint
+        if (
+            sp is not None
+            and sp.kind == SetpointKind.VELOCITY
+            and not self._guided_zeroed
+            and now_s - sp.received_s > self.params["GUID_TIMEOUT"]
+        ):
+            # Copter stops (velocity zero, hold altitude) but stays in GUIDED.
+            sp.vel_ned_m_s = (0.0, 0.0, 0.0)
+            sp.yaw_rate_rad_s = 0.0
+            self._guided_zeroed = True
+        if self.armed and self.landed == LandedState.ON_GROUND:
+            delay = self.params["DISARM_DELAY"]
+            if not self._took_off and delay > 0 and now_s - self._armed_s >= delay:
+                self._disarm("auto disarm")
+            elif self._took_off and self._touchdown_s is not None:
+                self._disarm("landed")
+
+    # ------------------------------------------------------------------ mode/arming
+    def _set_mode(self, mode: str, reason: str) -> None:
+        if mode == self.mode:
+            return
+        self.mode = mode
+        self._rtl_phase = ""
+        if mode != self.ap.offboard_mode:
+            self._set_hold_here()
+        if mode == self.ap.land_mode and self.landed == LandedState.IN_AIR:
+            self.landed = LandedState.LANDING
+        self._say(SEV_INFO, f"Mode {mode} ({reason})")
+
+    def _set_hold_here(self) -> None:
+        s = self.state
+        self.hold = _Hold(s.north_m, s.east_m, s.down_m)
+
+    def _arm(self, now_s: float) -> None:
+        self.armed = True
+        self._armed_s = now_s
+        self._took_off = False
+        self._touchdown_s = None
+        self._say(SEV_INFO, "Armed")
+
+    def _disarm(self, reason: str) -> None:
+        self.armed = False
+        self.landed = LandedState.ON_GROUND if self.state.on_ground else self.landed
+        self._say(SEV_INFO, f"Disarmed ({reason})")
+
+    # ------------------------------------------------------------------ inbound
+    def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
+        ok = target_system in (0, self.cfg.sysid) and (
+            target_component is None or target_component in (0, self.cfg.compid)
+        )
+        if not ok:
+            self.counters.ignored_not_for_us += 1
+        return ok
+
+    def _on_command_long(self, msg: Msg, now_s: float) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6)
+        self._command_ack(msg, msg.command, (*params, msg.param7), now_s)
+
+    def _on_command_int(self, msg: Msg, now_s: float) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4)
+        self._command_ack(msg, msg.command, (*params, msg.x * 1e-7, msg.y * 1e-7, msg.z), now_s)
+
+    def _command_ack(self, msg: Msg, command: int, p: tuple[float, ...], now_s: float) -> None:
+        self.counters.commands += 1
+        try:
+            result = self._run_command(command, p, now_s)
+        except (ValueError, OverflowError):
+            result = DENIED
+        self._outbox.append(
+            mavlink2.MAVLink_command_ack_message(
+                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    def _run_command(self, command: int, p: tuple[float, ...], now_s: float) -> int:
+        if command == CMD_ARM_DISARM:
+            return self._cmd_arm(p, now_s)
+        if command == CMD_DO_SET_MODE:
+            return self._cmd_set_mode(p, now_s)
+        if command == CMD_NAV_TAKEOFF:
+            return self._cmd_takeoff(p, now_s)
+        if command == CMD_NAV_LAND:
+            return self._request_mode(self.ap.land_mode, now_s)
+        if command == CMD_NAV_RTL:
+            return self._request_mode(self.ap.rtl_mode, now_s)
+        if command == CMD_SET_MESSAGE_INTERVAL:
+            return self._cmd_set_message_interval(p, now_s)
+        if command == CMD_GET_MESSAGE_INTERVAL:
+            return self._cmd_get_message_interval(p)
+        if command == CMD_REQUEST_MESSAGE:
+            return self._cmd_request_message(p, now_s)
+        if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._outbox.append(self._autopilot_version())
+            return ACCEPTED
+        self._say(SEV_WARNING, f"Command {command} unsupported")
+        return UNSUPPORTED
+
+    def _cmd_arm(self, p: tuple[float, ...], now_s: float) -> int:
+        force = int(p[1]) == FORCE_MAGIC if math.isfinite(p[1]) else False
+        if not math.isfinite(p[0]):
+            return DENIED
+        refused = DENIED if self.p.name == "px4" else FAILED
+        if p[0] >= 0.5:
+            if self.armed:
+                return ACCEPTED
+            if not force and self.p.name == "px4":
+                if not self.ekf_ready(now_s):
+                    self._say(SEV_CRITICAL, "Arming denied: estimator not ready")
+                    return refused
+                if self.mode == "OFFBOARD" and not self.stream_flowing(now_s):
+                    self._say(SEV_CRITICAL, "Arming denied: offboard setpoints not streaming")
+                    return TEMPORARILY_REJECTED
+            self._arm(now_s)
+            return ACCEPTED
+        if not self.armed:
+            return ACCEPTED
+        if self.landed != LandedState.ON_GROUND and not force:
+            self._say(SEV_CRITICAL, "Disarming denied: not landed")
+            return refused
+        self._disarm("command")
+        return ACCEPTED
+
+    def _cmd_set_mode(self, p: tuple[float, ...], now_s: float) -> int:
+        mode = self.ap.mode_from_set_mode(p[0], p[1], p[2])
+        if mode is None:
+            self._say(SEV_WARNING, "Mode change rejected: unknown mode")
+            return DENIED
+        return self._request_mode(mode, now_s)
+
+    def _request_mode(self, mode: str, now_s: float) -> int:
+        if self.p.name == "px4":
+            return self._px4_request_mode(mode, now_s)
+        return self._ardupilot_request_mode(mode, now_s)
+
+    def _px4_request_mode(self, mode: str, now_s: float) -> int:
+        if mode == "OFFBOARD":
+            in_flight = self.armed and self.landed != LandedState.ON_GROUND
+            if in_flight and not self.stream_flowing(now_s):
+                # Seen on PX4 v1.16: ACK says ACCEPTED, the mode does not change.
+                self._say(SEV_WARNING, "Offboard not available: no setpoints")
+                return ACCEPTED
+            self._set_mode(mode, "command")
+            return ACCEPTED
+        if mode == "AUTO.TAKEOFF":
+            return self._cmd_takeoff((math.nan,) * 7, now_s)
+        if mode in (self.ap.land_mode, self.ap.rtl_mode) and self.landed == LandedState.ON_GROUND:
+            self._set_mode(mode, "command")
+            return ACCEPTED
+        self._set_mode(mode, "command")
+        return ACCEPTED
+
+    def _ardupilot_request_mode(self, mode: str, now_s: float) -> int:
+        needs_position = mode in ("GUIDED", "LOITER", "RTL", "AUTO", "POSHOLD", "BRAKE", "CIRCLE")
+        if needs_position and not self.ekf_ready(now_s):
+            self._say(SEV_WARNING, f"Mode change to {mode} failed: requires position")
+            return FAILED
+        if mode == "RTL" and (not self.armed or self.landed == LandedState.ON_GROUND):
+            return FAILED
+        self._set_mode(mode, "command")
+        return ACCEPTED
+
+    def _cmd_takeoff(self, p: tuple[float, ...], now_s: float) -> int:
+        if self.p.name == "px4":
+            if not self.armed:
+                self._say(SEV_CRITICAL, "Takeoff denied: disarmed")
+                return TEMPORARILY_REJECTED
+            alt_m = self.params["MIS_TAKEOFF_ALT"]
+            if math.isfinite(p[6]) and p[6] > self.cfg.home_alt_m:
+                alt_m = p[6] - self.cfg.home_alt_m  # PX4 takes AMSL in param7
+            if self.landed != LandedState.ON_GROUND:
+                return ACCEPTED
+            self._set_mode("AUTO.TAKEOFF", "command")
+            self._start_takeoff(alt_m)
+            return ACCEPTED
+        # ArduPilot Copter
+        alt_m = p[6]
+        if not self.armed or self.mode != "GUIDED" or not self.ekf_ready(now_s):
+            self._say(SEV_WARNING, "Takeoff failed: need GUIDED, armed and EKF ready")
+            return FAILED
+        if not math.isfinite(alt_m) or alt_m <= 0.0:
+            return FAILED
+        if self.landed != LandedState.ON_GROUND:
+            return FAILED
+        self._start_takeoff(alt_m)
+        return ACCEPTED
+
+    def _start_takeoff(self, alt_m: float) -> None:
+        self._set_hold_here()
+        self._takeoff_down_m = -alt_m
+        self.landed = LandedState.TAKEOFF
+        self.setpoint = None
+        self.state.on_ground = False
+        self._took_off = True
+
+    def _cmd_set_message_interval(self, p: tuple[float, ...], now_s: float) -> int:
+        name = _message_name(p[0])
+        if name is None or not self.streams.knows(name):
+            return DENIED
+        interval_us = p[1]
+        if not math.isfinite(interval_us):
+            return DENIED
+        if interval_us == 0:
+            self.streams.set_interval(name, None, now_s)
+        elif interval_us < 0:
+            self.streams.set_interval(name, 0.0, now_s)
+        else:
+            self.streams.set_interval(name, interval_us * 1e-6, now_s)
+        return ACCEPTED
+
+    def _cmd_get_message_interval(self, p: tuple[float, ...]) -> int:
+        name = _message_name(p[0])
+        if name is None or not self.streams.knows(name):
+            return DENIED
+        interval = self.streams.interval_s[name]
+        us = round(interval * 1e6) if interval > 0 else -1
+        self._outbox.append(mavlink2.MAVLink_message_interval_message(int(p[0]), us))
+        return ACCEPTED
+
+    def _cmd_request_message(self, p: tuple[float, ...], now_s: float) -> int:
+        name = _message_name(p[0])
+        if name == "AUTOPILOT_VERSION":
+            self._outbox.append(self._autopilot_version())
+            return ACCEPTED
+        if name is not None and self.streams.knows(name):
+            built = self._build(name, now_s, None)
+            if built is None:
+                return DENIED
+            self._outbox.append(built)
+            return ACCEPTED
+        return UNSUPPORTED
+
+    def _on_set_mode_msg(self, msg: Msg, now_s: float) -> None:
+        if not self._for_us(msg.target_system):
+            return
+        mode = self.ap.mode_name(msg.custom_mode, msg.base_mode)
+        if mode is not None:
+            self._request_mode(mode, now_s)
+
+    # ------------------------------------------------------------------ setpoints
+    def _reject_setpoint(self, reason: str) -> None:
+        self.counters.ignored_setpoints += 1
+        self.counters.by_reason[reason] = self.counters.by_reason.get(reason, 0) + 1
+        if reason not in self._warned:
+            self._warned.add(reason)
+            self._say(SEV_WARNING, f"Setpoint ignored: {reason}")
+
+    def _on_set_position_target_global(self, msg: Msg, now_s: float) -> None:
+        if self._for_us(msg.target_system, msg.target_component):
+            self._reject_setpoint("SET_POSITION_TARGET_GLOBAL_INT not supported")
+
+    def _on_set_position_target_local(self, msg: Msg, now_s: float) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        frame, mask = int(msg.coordinate_frame), int(msg.type_mask)
+        if not self.ap.accepts_frame(frame):
+            self._reject_setpoint(f"frame {frame} not accepted")
+            return
+        kind = classify_type_mask(mask)
+        if kind is None:
+            self._reject_setpoint(f"type_mask {mask} not supported")
+            return
+        pos = (msg.x, msg.y, msg.z)
+        vel = (msg.vx, msg.vy, msg.vz)
+        used: list[float] = []
+        if kind != SetpointKind.VELOCITY:
+            used += pos
+        if kind != SetpointKind.POSITION:
+            used += vel
+        if uses_yaw(mask):
+            used.append(msg.yaw)
+        if uses_yaw_rate(mask):
+            used.append(msg.yaw_rate)
+        if not all(math.isfinite(v) for v in used):
+            self._reject_setpoint("non-finite value")
+            return
+        if self.p.name == "ardupilot" and (not self.armed or self.landed == LandedState.ON_GROUND):
+            # Copter ignores guided velocity/position targets until airborne.
+            self.counters.ignored_setpoints += 1
+            return
+        if self.p.name == "ardupilot" and self.mode != "GUIDED":
+            self.counters.ignored_setpoints += 1
+            return
+        if frame in (MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED):
+            vel = _rotate_yaw(vel, self.state.yaw_rad)
+            if kind != SetpointKind.VELOCITY:
+                off = _rotate_yaw(pos, self.state.yaw_rad)
+                pos = (
+                    self.state.north_m + off[0],
+                    self.state.east_m + off[1],
+                    self.state.down_m + off[2],
+                )
+        self.setpoint = Setpoint(
+            kind=kind,
+            frame=frame,
+            type_mask=mask,
+            pos_ned_m=(float(pos[0]), float(pos[1]), float(pos[2])),
+            vel_ned_m_s=(float(vel[0]), float(vel[1]), float(vel[2])),
+            yaw_rad=float(msg.yaw) if uses_yaw(mask) else None,
+            yaw_rate_rad_s=float(msg.yaw_rate) if uses_yaw_rate(mask) else 0.0,
+            received_s=now_s,
+        )
+        self._guided_zeroed = False
+        self._setpoint_times.append(now_s)
+        self.counters.setpoints += 1
+        self._warned.clear()
+
+    # ------------------------------------------------------------------ params
+    def _param_value(self, name: str) -> Msg:
+        spec = self.params.spec(name)
+        wire = encode_param(self.params[name], spec, self.p.param_bytewise)
+        return mavlink2.MAVLink_param_value_message(
+            name.encode(), wire, spec.param_type, len(self.params), self.params.index(name)
+        )
+
+    def _on_param_request_list(self, msg: Msg, now_s: float) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        for spec in self.params.specs:
+            self._outbox.append(self._param_value(spec.name))
+
+    def _on_param_request_read(self, msg: Msg, now_s: float) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        name = _param_name(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index < len(self.params):
+                self._outbox.append(self._param_value(self.params.specs[msg.param_index].name))
+            return
+        if name in self.params:
+            self._outbox.append(self._param_value(name))
+
+    def _on_param_set(self, msg: Msg, now_s: float) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        name = _param_name(msg.param_id)
+        if name not in self.params:
+            return
+        spec = self.params.spec(name)
+        value = decode_param(float(msg.param_value), spec, self.p.param_bytewise)
+        if value is None:
+            self._say(SEV_WARNING, f"Param {name}: invalid value")
+            self._outbox.append(self._param_value(name))
+            return
+        if name == self.ap.sysid_param:
+            # Changing the system id would take effect after reboot on a real autopilot.
+            self._outbox.append(self._param_value(name))
+            return
+        self.params.set(name, value)
+        self._outbox.append(self._param_value(name))
+
+    # ------------------------------------------------------------------ misc inbound
+    def _on_timesync(self, msg: Msg, now_s: float) -> None:
+        if msg.tc1 == 0:
+            now_ns = round((now_s - self.boot_s) * 1e9)
+            self._outbox.append(mavlink2.MAVLink_timesync_message(now_ns, msg.ts1))
+
+    # ------------------------------------------------------------------ outbound
+    def _say(self, severity: int, text: str) -> None:
+        self._outbox.append(mavlink2.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    def _flush(self) -> list[Msg]:
+        out, self._outbox = self._outbox, []
+        return out
+
+    def _noise(self) -> tuple[float, float, float]:
+        sigma = self.cfg.pos_noise_m
+        if sigma <= 0.0:
+            return (0.0, 0.0, 0.0)
+        n = self._rng.normal(0.0, sigma, 3)
+        return (float(n[0]), float(n[1]), float(n[2]))
+
+    def _build(self, name: str, now_s: float, noise: tuple[float, float, float] | None) -> Msg:
+        t_ms = self.time_boot_ms
+        s = self.state
+        if name == "HEARTBEAT":
+            return mavlink2.MAVLink_heartbeat_message(
+                MAV_TYPE_QUADROTOR,
+                self.ap.mav_autopilot,
+                self.ap.base_mode(self.armed, self.mode),
+                self.ap.custom_mode(self.mode),
+                MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY,
+                3,
+            )
+        if name == "SYS_STATUS":
+            ready = self.ekf_ready(now_s)
+            present = _SENSORS | _GPS
+            health = _SENSORS | (_GPS if ready else 0) | (_PREARM if ready else 0)
+            return mavlink2.MAVLink_sys_status_message(
+                present, present, health, 200, 16200, 500, 100, 0, 0, 0, 0, 0, 0
+            )
+        if name == "EXTENDED_SYS_STATE":
+            return mavlink2.MAVLink_extended_sys_state_message(0, int(self.landed))
+        n0, e0, d0 = noise if noise is not None else (0.0, 0.0, 0.0)
+        if name == "LOCAL_POSITION_NED":
+            return mavlink2.MAVLink_local_position_ned_message(
+                t_ms, s.north_m + n0, s.east_m + e0, s.down_m + d0, s.vn_m_s, s.ve_m_s, s.vd_m_s
+            )
+        if name == "GLOBAL_POSITION_INT":
+            lat, lon, alt = pymap3d.ned2geodetic(
+                s.north_m + n0,
+                s.east_m + e0,
+                s.down_m + d0,
+                self.cfg.home_lat_deg,
+                self.cfg.home_lon_deg,
+                self.cfg.home_alt_m,
+            )
+            hdg = round(math.degrees(s.yaw_rad) % 360.0 * 100.0) % 36000
+            return mavlink2.MAVLink_global_position_int_message(
+                t_ms,
+                round(float(lat) * 1e7),
+                round(float(lon) * 1e7),
+                round(float(alt) * 1000.0),
+                round(-(s.down_m + d0) * 1000.0),
+                _clamp_i16(s.vn_m_s * 100.0),
+                _clamp_i16(s.ve_m_s * 100.0),
+                _clamp_i16(s.vd_m_s * 100.0),
+                hdg,
+            )
+        if name == "ATTITUDE":
+            return mavlink2.MAVLink_attitude_message(t_ms, 0.0, 0.0, s.yaw_rad, 0.0, 0.0, 0.0)
+        if name == "POSITION_TARGET_LOCAL_NED":
+            return self._position_target(t_ms)
+        if name == "HOME_POSITION":
+            return mavlink2.MAVLink_home_position_message(
+                round(self.cfg.home_lat_deg * 1e7),
+                round(self.cfg.home_lon_deg * 1e7),
+                round(self.cfg.home_alt_m * 1000.0),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                round((now_s - self.boot_s) * 1e6),
+            )
+        if name == "SYSTEM_TIME":
+            unix_us = self.cfg.unix_start_us + round((now_s - self.boot_s) * 1e6)
+            return mavlink2.MAVLink_system_time_message(unix_us, t_ms)
+        if name == "EKF_STATUS_REPORT":
+            flags = _EKF_READY if self.ekf_ready(now_s) else _EKF_INIT
+            return mavlink2.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
+        return None
+
+    def _position_target(self, t_ms: int) -> Msg:
+        sp = self.setpoint
+        if sp is not None and self.mode == self.ap.offboard_mode:
+            return mavlink2.MAVLink_position_target_local_ned_message(
+                t_ms,
+                1,
+                sp.type_mask,
+                *sp.pos_ned_m,
+                *sp.vel_ned_m_s,
+                0.0,
+                0.0,
+                0.0,
+                sp.yaw_rad if sp.yaw_rad is not None else 0.0,
+                sp.yaw_rate_rad_s,
+            )
+        h = self.hold
+        return mavlink2.MAVLink_position_target_local_ned_message(
+            t_ms, 1, TYPE_MASK_POSITION, h.north_m, h.east_m, h.down_m, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+
+    def _autopilot_version(self) -> Msg:
+        caps = (
+            mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )
+        caps |= (
+            mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            if self.p.param_bytewise
+            else mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        )
+        return mavlink2.MAVLink_autopilot_version_message(
+            caps,
+            self.p.flight_sw_version,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            self.p.vendor_id,
+            self.p.product_id,
+            0x4D4F434B00000000 | self.cfg.sysid,  # "MOCK" + sysid
+        )
+
+
+def _message_name(msg_id: float) -> str | None:
+    if not math.isfinite(msg_id) or msg_id != int(msg_id):
+        return None
+    cls = mavlink2.mavlink_map.get(int(msg_id))
+    return None if cls is None else str(cls.msgname)
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).rstrip("\x00")
+
+
+def _rotate_yaw(v: tuple[float, float, float], yaw_rad: float) -> tuple[float, float, float]:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
+
+def _clamp_i16(x: float) -> int:
+    return max(-32768, min(32767, round(x)))
