@@ -1,0 +1,278 @@
+"""Daemon configuration: one frozen dataclass, built once at the edge, validated there.
+
+Sources, in increasing priority: the built-in defaults of :class:`BridgeConfig`, a scenario
+TOML file (``--scenario FILE --vehicle I``), then command-line flags. The scenario schema is
+documented in ``docs/bridge.md``; :func:`config_from_scenario` is its reference reader.
+
+All durations and rates are in *simulation* seconds (the autopilot's clock). The daemon
+reads wall time and multiplies it by ``time_scale`` (set it to the simulator's speed
+factor), so timeouts and re-send rates hold in the autopilot's time at any speed.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from bridge.errors import ConfigError
+from bridge.guidance import MissionConfig
+
+EndAction = Literal["hold", "land", "rtl"]
+END_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
+
+
+@dataclass(frozen=True)
+class HostPort:
+    """A UDP endpoint, ``HOST:PORT``."""
+
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.host}:{self.port}"
+
+    def as_tuple(self) -> tuple[str, int]:
+        return (self.host, self.port)
+
+
+def parse_host_port(field_name: str, text: str) -> HostPort:
+    """Parse ``HOST:PORT`` (port 0 allowed: the OS picks one)."""
+    host, sep, port_text = str(text).rpartition(":")
+    if not sep or not host:
+        raise ConfigError(field_name, text, "expected HOST:PORT", "e.g. 127.0.0.1:15540")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ConfigError(
+            field_name, text, "port is not a number", "e.g. 127.0.0.1:15540"
+        ) from None
+    if not 0 <= port <= 65535:
+        raise ConfigError(field_name, text, "port must be in 0..65535")
+    return HostPort(host.strip("[]"), port)
+
+
+def parse_floats(
+    field_name: str, text: str | list[Any] | tuple[Any, ...], count: int
+) -> tuple[float, ...]:
+    """Parse ``A,B[,C]`` (or a TOML array) into exactly ``count`` finite floats."""
+    parts: list[Any] = list(text) if isinstance(text, (list, tuple)) else str(text).split(",")
+    if len(parts) != count:
+        names = "LAT,LON" if count == 2 else "LAT,LON,ALT"
+        raise ConfigError(field_name, text, f"expected {count} numbers", f"write {names}")
+    try:
+        values = tuple(float(p) for p in parts)
+    except (TypeError, ValueError):
+        raise ConfigError(field_name, text, "not a list of numbers") from None
+    if not all(math.isfinite(v) for v in values):
+        raise ConfigError(field_name, text, "numbers must be finite")
+    return values
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """Everything one ``nf-bridge`` process needs. Units are in the names."""
+
+    connect: str
+    target_lat_deg: float
+    target_lon_deg: float
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    altitude_m: float = 20.0
+    origin_lla: tuple[float, float, float] | None = None
+    vehicle_index: int | None = None
+    peer_listen: HostPort | None = None
+    peers: tuple[HostPort, ...] = ()
+    peer_broadcast_port: int | None = None
+    peer_broadcast_addr: str = "255.255.255.255"
+    peer_rate_hz: float = 10.0
+    peer_timeout_s: float = 2.0
+    log_path: Path | None = None
+    end_action: EndAction = "hold"
+    time_scale: float = 1.0
+    heartbeat_wait_s: float = 30.0
+    link_timeout_s: float = 3.0
+    position_timeout_s: float = 0.5
+    position_rate_hz: float = 10.0
+    resend_rate_hz: float = 20.0
+    resume_after_link_loss: bool = False
+    geofence_radius_m: float = 1000.0
+    climb_speed_m_s: float = 2.0
+    altitude_gain_1_s: float = 0.8
+    altitude_tolerance_m: float = 1.0
+    startup_timeout_s: float = 180.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.connect, str) or not self.connect:
+            raise ConfigError("connect", self.connect, "is required", "e.g. udpin:0.0.0.0:14540")
+        if not -90.0 <= self.target_lat_deg <= 90.0:
+            raise ConfigError("target", self.target_lat_deg, "latitude must be in -90..90")
+        if not -180.0 <= self.target_lon_deg <= 180.0:
+            raise ConfigError("target", self.target_lon_deg, "longitude must be in -180..180")
+        if self.end_action not in END_ACTIONS:
+            raise ConfigError("end_action", self.end_action, "unknown", "use hold, land or rtl")
+        positive = (
+            "altitude_m",
+            "peer_rate_hz",
+            "peer_timeout_s",
+            "time_scale",
+            "heartbeat_wait_s",
+            "link_timeout_s",
+            "position_timeout_s",
+            "position_rate_hz",
+            "climb_speed_m_s",
+            "altitude_gain_1_s",
+            "altitude_tolerance_m",
+            "startup_timeout_s",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(name, value, "must be a number")
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(name, value, "must be a finite number > 0")
+        if self.resend_rate_hz < 10.0:
+            raise ConfigError(
+                "resend_rate_hz",
+                self.resend_rate_hz,
+                "must be >= 10 Hz",
+                "the autopilot's offboard watchdog expects setpoints at >= 10 Hz",
+            )
+        if self.peer_timeout_s <= 1.0 / self.peer_rate_hz:
+            raise ConfigError(
+                "peer_timeout_s",
+                self.peer_timeout_s,
+                f"must exceed one peer period (1/{self.peer_rate_hz:g} Hz)",
+                "use at least 3 periods",
+            )
+        if self.geofence_radius_m <= self.mission.radius_m:
+            raise ConfigError(
+                "geofence_radius_m",
+                self.geofence_radius_m,
+                f"must exceed the sweet-spot radius {self.mission.radius_m:g} m",
+            )
+        if self.peer_broadcast_port is not None and not 1 <= self.peer_broadcast_port <= 65535:
+            raise ConfigError("peer_broadcast_port", self.peer_broadcast_port, "must be 1..65535")
+        if self.vehicle_index is not None and self.vehicle_index < 0:
+            raise ConfigError("vehicle", self.vehicle_index, "must be >= 0")
+
+    @property
+    def log_name(self) -> str:
+        """Short vehicle label for text logs before the system id is known."""
+        return f"v{self.vehicle_index}" if self.vehicle_index is not None else "v?"
+
+
+# Keys a scenario's [mission] table may hold, mapped to BridgeConfig / MissionConfig fields.
+_MISSION_TO_GUIDANCE = {
+    "radius_m": "radius_m",
+    "collision_radius_m": "collision_radius_m",
+    "max_speed_m_s": "max_speed_m_s",
+}
+_BRIDGE_FIELDS = {f.name for f in fields(BridgeConfig)}
+_GUIDANCE_FIELDS = {f.name for f in fields(MissionConfig)}
+_VEHICLE_KEYS = {"connect", "peer_listen", "log", "altitude_m"}
+_PEER_KEYS = {"rate_hz", "timeout_s", "broadcast_port", "broadcast_addr", "unicast"}
+_MISSION_KEYS = {
+    "target",
+    "origin",
+    "altitude_m",
+    "end_action",
+    "geofence_radius_m",
+    *_MISSION_TO_GUIDANCE,
+}
+
+
+def _check_keys(table_name: str, table: dict[str, Any], allowed: set[str]) -> None:
+    for key in table:
+        if key not in allowed:
+            raise ConfigError(
+                f"{table_name}.{key}", table[key], "unknown key", f"allowed: {sorted(allowed)}"
+            )
+
+
+def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> BridgeConfig:
+    """Build the configuration of vehicle ``vehicle_index`` from a scenario TOML file.
+
+    ``overrides`` are BridgeConfig fields (flags given on the command line) and win over
+    the file. Unknown keys inside the tables read here are errors (they are typos);
+    other top-level tables (for the mock or the harness) are ignored.
+    """
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigError("scenario", str(path), f"cannot read: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("scenario", str(path), f"not valid TOML: {exc}") from None
+    mission = data.get("mission", {})
+    peers_t = data.get("peers", {})
+    bridge_t = data.get("bridge", {})
+    guidance_t = data.get("guidance", {})
+    vehicles = data.get("vehicles", [])
+    _check_keys("mission", mission, _MISSION_KEYS)
+    _check_keys("peers", peers_t, _PEER_KEYS)
+    _check_keys("bridge", bridge_t, _BRIDGE_FIELDS - {"connect", "mission", "peers"})
+    _check_keys("guidance", guidance_t, _GUIDANCE_FIELDS)
+    if not isinstance(vehicles, list) or not vehicles:
+        raise ConfigError("vehicles", vehicles, "the scenario lists no [[vehicles]]")
+    if not 0 <= vehicle_index < len(vehicles):
+        raise ConfigError(
+            "vehicle", vehicle_index, f"the scenario has vehicles 0..{len(vehicles) - 1}"
+        )
+    for i, v in enumerate(vehicles):
+        _check_keys(f"vehicles[{i}]", v, _VEHICLE_KEYS)
+    me = vehicles[vehicle_index]
+
+    kw: dict[str, Any] = {}
+    for key, value in bridge_t.items():
+        kw[key] = Path(value) if key == "log_path" else value
+    guidance_kw: dict[str, Any] = dict(guidance_t)
+    for key, gkey in _MISSION_TO_GUIDANCE.items():
+        if key in mission:
+            guidance_kw[gkey] = mission[key]
+    if "target" in mission:
+        kw["target_lat_deg"], kw["target_lon_deg"] = parse_floats("target", mission["target"], 2)
+    if "origin" in mission:
+        kw["origin_lla"] = parse_floats("origin", mission["origin"], 3)
+    for key in ("altitude_m", "end_action", "geofence_radius_m"):
+        if key in mission:
+            kw[key] = mission[key]
+    if "rate_hz" in peers_t:
+        kw["peer_rate_hz"] = peers_t["rate_hz"]
+    if "timeout_s" in peers_t:
+        kw["peer_timeout_s"] = peers_t["timeout_s"]
+    if "broadcast_port" in peers_t:
+        kw["peer_broadcast_port"] = peers_t["broadcast_port"]
+    if "broadcast_addr" in peers_t:
+        kw["peer_broadcast_addr"] = peers_t["broadcast_addr"]
+    if "connect" not in me:
+        raise ConfigError(f"vehicles[{vehicle_index}].connect", None, "is required")
+    kw["connect"] = me["connect"]
+    if "altitude_m" in me:
+        kw["altitude_m"] = me["altitude_m"]
+    if "log" in me:
+        kw["log_path"] = Path(me["log"])
+    if "peer_listen" in me:
+        kw["peer_listen"] = parse_host_port(
+            f"vehicles[{vehicle_index}].peer_listen", me["peer_listen"]
+        )
+    # Unicast to every other vehicle's listen address unless the file says otherwise.
+    if peers_t.get("unicast", True):
+        kw["peers"] = tuple(
+            parse_host_port(f"vehicles[{i}].peer_listen", v["peer_listen"])
+            for i, v in enumerate(vehicles)
+            if i != vehicle_index and "peer_listen" in v
+        )
+    kw["vehicle_index"] = vehicle_index
+    guidance_over = overrides.pop("guidance", {})
+    guidance_kw.update(guidance_over)
+    kw["mission"] = MissionConfig(**guidance_kw)
+    kw.update(overrides)
+    if "target_lat_deg" not in kw:
+        raise ConfigError("mission.target", None, "is required", "target = [LAT, LON]")
+    return BridgeConfig(**kw)
+
+
+def with_overrides(cfg: BridgeConfig, **overrides: Any) -> BridgeConfig:
+    """A copy of ``cfg`` with some fields replaced (validated again)."""
+    return replace(cfg, **overrides)

@@ -1,0 +1,623 @@
+"""The per-vehicle daemon: receive -> decode -> update state -> compute -> encode -> send -> log.
+
+This is the I/O shell around the pure parts: :mod:`bridge.offboard` (start-up),
+:mod:`bridge.safety` (failsafes), :mod:`bridge.peers` (neighbour table) and
+:mod:`bridge.guidance` (the navigation function). Only this module reads clocks.
+
+Clock: ``now_s`` = monotonic wall seconds x ``time_scale`` since start, i.e. simulation
+seconds when ``time_scale`` equals the simulator's speed factor. Every timeout and rate of
+the configuration is in that clock. The guidance itself is paced by the autopilot: each new
+own GLOBAL_POSITION_INT triggers one step and one setpoint, so the loop keeps pace at any
+speed; the re-send timer only fills gaps (``resend_rate_hz`` in that clock), which keeps
+the autopilot's offboard watchdog (counted in simulation time) fed.
+Flight-log time is the autopilot's ``time_boot_ms`` (extrapolated between messages), so
+logs of vehicles of one simulator share a time line.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bridge.config import BridgeConfig
+from bridge.errors import BridgeError, ConfigError
+from bridge.frames import MissionFrame, yaw_towards_rad
+from bridge.guidance import NFStep, nf_step
+from bridge.mavlink.autopilots import MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW, is_armed
+from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.commands import CommandSender
+from bridge.mavlink.dispatch import Dispatcher
+from bridge.mavlink.link import TcpLink, UdpLink, open_link, parse_url
+from bridge.offboard import (
+    MAV_CMD_DO_SET_MODE,
+    Observed,
+    Phase,
+    SetpointKind,
+    StartupMachine,
+    Timing,
+)
+from bridge.peer_net import MAV_COMP_ID_ONBOARD_COMPUTER, PeerExchange
+from bridge.peers import PeerState, PeerTable
+from bridge.safety import (
+    SafetyInputs,
+    SafetyLimits,
+    SafetyMonitor,
+    Verdict,
+    altitude_hold_vz_m_s,
+    limit_velocity,
+)
+
+log = logging.getLogger(__name__)
+
+MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+NON_VEHICLE_TYPES = {MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27}  # + gimbal, ADSB
+
+EXIT_OK = 0
+EXIT_STARTUP_FAILED = 1
+EXIT_GEOFENCE = 3
+
+
+class StartupFailed(BridgeError):
+    """The start-up sequence could not bring the vehicle under control."""
+
+
+class Outcome(enum.Enum):
+    STOPPED = "stopped"  # signal: end action done
+    STARTUP_FAILED = "startup_failed"
+    GEOFENCE = "geofence"
+
+
+class ScaledClock:
+    """Monotonic seconds since creation, times ``scale``."""
+
+    def __init__(self, scale: float = 1.0) -> None:
+        self.scale = scale
+        self._t0 = time.monotonic()
+
+    def __call__(self) -> float:
+        return (time.monotonic() - self._t0) * self.scale
+
+
+class _Adapter(logging.LoggerAdapter):  # type: ignore[type-arg,unused-ignore]
+    def process(self, msg: Any, kwargs: Any) -> tuple[Any, Any]:
+        return f"[{self.extra['vehicle'] if self.extra else '?'}] {msg}", kwargs
+
+
+class Daemon:
+    """One vehicle's offboard controller. ``await run(stop)`` until ``stop`` is set."""
+
+    def __init__(self, cfg: BridgeConfig, clock: Callable[[], float] | None = None) -> None:
+        self.cfg = cfg
+        self.now: Callable[[], float] = clock or ScaledClock(cfg.time_scale)
+        self._extra: dict[str, Any] = {"vehicle": cfg.log_name}
+        self.log = _Adapter(log, self._extra)
+        self.spec = parse_url(cfg.connect)
+        self.link: UdpLink | TcpLink = open_link(self.spec, self._on_link_data)
+        self.dispatcher = Dispatcher(cfg.log_name)
+        self._rx_codecs: dict[tuple[str, int], MavlinkCodec] = {}
+        # Our identity towards the autopilot until we know its system id.
+        self.tx = MavlinkCodec(245, MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.sysid: int | None = None
+        self.peers = PeerTable(cfg.peer_timeout_s)
+        self.exchange = PeerExchange(
+            self._on_peer,
+            cfg.peer_listen,
+            cfg.peers,
+            cfg.peer_broadcast_port,
+            cfg.peer_broadcast_addr,
+            label=cfg.log_name,
+        )
+        self.machine = self._new_machine()
+        self.safety = SafetyMonitor(
+            SafetyLimits(
+                link_timeout_s=cfg.link_timeout_s,
+                position_timeout_s=cfg.position_timeout_s,
+                geofence_radius_m=cfg.geofence_radius_m,
+                resume_after_link_loss=cfg.resume_after_link_loss,
+            )
+        )
+        self.sender: CommandSender | None = None
+        # Latest vehicle state.
+        self.hb_at_s: float | None = None
+        self.mav_autopilot: int | None = None
+        self.base_mode = 0
+        self.custom_mode = 0
+        self.ekf_flags: int | None = None
+        self.gpi: Any = None
+        self.gpi_at_s: float | None = None
+        self.rel_alt_m: float | None = None
+        self.own_ne_m: NDArray[np.float64] | None = None
+        self.home_alt_m: float | None = None
+        self.frame: MissionFrame | None = None
+        self.target_ne_m = np.zeros(2)
+        self._boot_s: float | None = None
+        self._boot_at_s = 0.0
+        # Commanding.
+        self.commanding = True  # False once taken over / link lost / ended
+        self.ending = False
+        self.armed_by_us = False
+        self.last_setpoint: tuple[NDArray[np.float64], float] | None = None
+        self.last_sent_at_s = -math.inf
+        self.setpoints_sent = 0
+        self.last_step: NFStep | None = None
+        self._team_checked: int | None = None
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._fatal: Outcome | None = None
+        self._wake = asyncio.Event()
+        self._flog: Any = None
+        self.events: list[str] = []
+
+    def _new_machine(self) -> StartupMachine:
+        return StartupMachine(
+            altitude_m=self.cfg.altitude_m,
+            position_rate_hz=self.cfg.position_rate_hz,
+            altitude_tolerance_m=self.cfg.altitude_tolerance_m,
+            timing=Timing(
+                heartbeat_wait_s=self.cfg.heartbeat_wait_s, ekf_wait_s=self.cfg.startup_timeout_s
+            ),
+        )
+
+    # -- time ------------------------------------------------------------------------------
+    def sim_time_s(self) -> float:
+        """Autopilot time (s since its boot), extrapolated with our clock."""
+        if self._boot_s is None:
+            return self.now()
+        return self._boot_s + (self.now() - self._boot_at_s)
+
+    def _stamp(self, msg: Any) -> None:
+        tb = getattr(msg, "time_boot_ms", None)
+        if tb is not None:
+            self._boot_s = tb / 1000.0
+            self._boot_at_s = self.now()
+
+    # -- events -----------------------------------------------------------------------------
+    def event(self, level: str, text: str) -> None:
+        self.events.append(text)
+        getattr(self.log, "warning" if level in ("warning", "error") else "info")(text)
+        if self._flog is not None:
+            self._flog.event(self.sim_time_s(), level, self.sysid, text)
+
+    # -- receive ----------------------------------------------------------------------------
+    def _on_link_data(self, data: bytes, addr: tuple[str, int]) -> None:
+        codec = self._rx_codecs.get(addr)
+        if codec is None:
+            codec = self._rx_codecs[addr] = MavlinkCodec(255, 0, datagram=not self.link.is_stream)
+        msgs = codec.parse_buffer(data)
+        if self._flog is not None and self.sysid is not None:
+            self._flog.mavlink(self.sysid, self.sim_time_s(), "in", data)
+        for msg in msgs:
+            if self.sysid is not None and msg.get_srcSystem() != self.sysid:
+                continue
+            self.dispatcher.dispatch(msg)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if msg.get_srcComponent() != 1 or msg.type in NON_VEHICLE_TYPES:
+            return
+        if msg.autopilot == MAV_AUTOPILOT_INVALID:
+            return
+        now = self.now()
+        if self.sysid is None:
+            self.sysid = msg.get_srcSystem()
+            self._extra["vehicle"] = f"sysid {self.sysid}"
+            self.tx = MavlinkCodec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
+            self.peers.set_own_sysid(self.sysid)
+            self.exchange.set_identity(self.sysid)
+            self.sender = CommandSender(
+                self.dispatcher,
+                self.send_msg,
+                self.tx.mav,
+                self.sysid,
+                1,
+                ack_timeout_s=0.5,
+                attempts=3,
+            )
+        self.hb_at_s = now
+        self.mav_autopilot = int(msg.autopilot)
+        old = (self.base_mode, self.custom_mode)
+        self.base_mode = int(msg.base_mode)
+        self.custom_mode = int(msg.custom_mode)
+        if old != (self.base_mode, self.custom_mode) and self.machine.autopilot is not None:
+            self.log.info("HEARTBEAT: mode %s armed=%s", self.mode_name(), self.armed)
+        self._wake.set()
+
+    def _on_gpi(self, msg: Any) -> None:
+        if msg.lat == 0 and msg.lon == 0:
+            return  # no fix yet
+        now = self.now()
+        self._stamp(msg)
+        self.gpi = msg
+        self.gpi_at_s = now
+        self.rel_alt_m = msg.relative_alt / 1000.0
+        alt_m = msg.alt / 1000.0
+        if self.home_alt_m is None:
+            self.home_alt_m = alt_m - self.rel_alt_m
+            self._make_frame()
+        assert self.frame is not None
+        lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+        ned = self.frame.to_ned_m(lat, lon, alt_m)
+        self.own_ne_m = ned[:2]
+        t = self.sim_time_s()
+        if self._flog is not None and self.sysid is not None:
+            self._flog.vehicle_state(
+                self.sysid, t, north_m=ned[0], east_m=ned[1], down_m=ned[2],
+                vn_m_s=msg.vx / 100.0, ve_m_s=msg.vy / 100.0, vd_m_s=msg.vz / 100.0,
+                lat_deg=lat, lon_deg=lon, alt_m=alt_m, mode=self.mode_name() or "",
+                armed=self.armed, phase=self.machine.phase.value,
+            )  # fmt: skip
+        self._control(now)
+
+    def _on_ekf(self, msg: Any) -> None:
+        self.ekf_flags = int(msg.flags)
+
+    def _on_system_time(self, msg: Any) -> None:
+        self._stamp(msg)
+
+    def _on_peer(self, msg: Any) -> None:
+        if self.frame is None or (msg.lat == 0 and msg.lon == 0):
+            return
+        ned = self.frame.to_ned_m(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1000.0)
+        ev = self.peers.update(
+            PeerState(
+                sysid=msg.get_srcSystem(),
+                ne_m=ned[:2],
+                alt_m=msg.alt / 1000.0,
+                vel_ned_m_s=np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64) / 100.0,
+                time_boot_ms=int(msg.time_boot_ms),
+                heard_at_s=self.now(),
+            )
+        )
+        if ev is not None:
+            self.event("info", f"peer {ev.sysid} joined: team of {ev.n_team}")
+
+    def _make_frame(self) -> None:
+        cfg = self.cfg
+        if cfg.origin_lla is not None:
+            self.frame = MissionFrame(*cfg.origin_lla)
+        else:
+            assert self.home_alt_m is not None
+            self.frame = MissionFrame(cfg.target_lat_deg, cfg.target_lon_deg, self.home_alt_m)
+        self.target_ne_m = self.frame.to_ne_m(cfg.target_lat_deg, cfg.target_lon_deg)
+        self.event(
+            "info",
+            f"mission frame origin {self.frame.lat0_deg:.7f},{self.frame.lon0_deg:.7f},"
+            f"{self.frame.alt0_m:.2f}; target at N {self.target_ne_m[0]:.1f} "
+            f"E {self.target_ne_m[1]:.1f} m",
+        )
+        if self._flog is not None:
+            self._flog.target(
+                self.sim_time_s(), self.target_ne_m[0], self.target_ne_m[1],
+                cfg.mission.radius_m, lat_deg=cfg.target_lat_deg, lon_deg=cfg.target_lon_deg,
+            )  # fmt: skip
+
+    # -- state views ------------------------------------------------------------------------
+    @property
+    def armed(self) -> bool:
+        return is_armed(self.base_mode)
+
+    def mode_name(self) -> str | None:
+        ap = self.machine.autopilot
+        return None if ap is None else ap.mode_name(self.custom_mode, self.base_mode)
+
+    def observed(self) -> Observed:
+        return Observed(
+            heartbeat_at_s=self.hb_at_s,
+            mav_autopilot=self.mav_autopilot,
+            base_mode=self.base_mode,
+            custom_mode=self.custom_mode,
+            armed=self.armed,
+            position_at_s=self.gpi_at_s,
+            rel_alt_m=self.rel_alt_m,
+            ekf_flags=self.ekf_flags,
+        )
+
+    # -- send -------------------------------------------------------------------------------
+    def send_msg(self, msg: Any) -> None:
+        data = self.tx.encode(msg)
+        if self.link.send(data) and self._flog is not None and self.sysid is not None:
+            self._flog.mavlink(self.sysid, self.sim_time_s(), "out", data)
+
+    def _send_setpoint(self, now: float, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
+        if self.sysid is None:
+            return
+        tb = int(self.sim_time_s() * 1000) & 0xFFFFFFFF
+        msg = self.tx.mav.set_position_target_local_ned_encode(
+            tb, self.sysid, 1, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW,
+            0, 0, 0, float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2]),
+            0, 0, 0, float(yaw_rad), 0,
+        )  # fmt: skip
+        self.send_msg(msg)
+        self.last_setpoint = (vel_ned_m_s, yaw_rad)
+        self.last_sent_at_s = now
+        self.setpoints_sent += 1
+        self.machine.on_setpoint_sent(now)
+        if self._flog is not None:
+            self._flog.setpoint(
+                self.sysid, self.sim_time_s(), vn_m_s=vel_ned_m_s[0], ve_m_s=vel_ned_m_s[1],
+                vd_m_s=vel_ned_m_s[2], yaw_rad=yaw_rad, type_mask=TYPE_MASK_VELOCITY_YAW,
+            )  # fmt: skip
+
+    def _yaw(self) -> float:
+        if self.own_ne_m is None:
+            return 0.0
+        return yaw_towards_rad(self.own_ne_m, self.target_ne_m)
+
+    def _vz(self) -> float:
+        if self.rel_alt_m is None:
+            return 0.0
+        return altitude_hold_vz_m_s(
+            self.rel_alt_m,
+            self.cfg.altitude_m,
+            self.cfg.altitude_gain_1_s,
+            self.cfg.climb_speed_m_s,
+        )
+
+    def _compute(self, now: float) -> tuple[NDArray[np.float64], float] | None:
+        """The setpoint to send now, or None to send nothing."""
+        if not self.commanding:
+            return None
+        kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
+        if kind is SetpointKind.NONE:
+            return None
+        if kind is SetpointKind.ZERO:
+            return np.zeros(3), self._yaw()
+        verdict = self.safety.verdict
+        if kind is SetpointKind.CLIMB or verdict is Verdict.STALE or self.own_ne_m is None:
+            return np.array([0.0, 0.0, self._vz()]), self._yaw()
+        nb = self.peers.positions_ne_m()
+        n_team = len(nb) + 1
+        if n_team != self._team_checked:
+            self._team_checked = n_team
+            try:
+                self.cfg.mission.check_team(n_team)
+            except ConfigError as exc:
+                self.event("warning", f"team of {n_team} does not fit: {exc}")
+        step = nf_step(self.own_ne_m, nb, self.target_ne_m, self.cfg.mission)
+        self.last_step = step
+        if self._flog is not None and self.sysid is not None:
+            self._flog.guidance(
+                self.sysid, self.sim_time_s(), own_ne_m=self.own_ne_m, neighbours_ne_m=nb,
+                target_ne_m=self.target_ne_m, step=step,
+                neighbour_ids=[p.sysid for p in self.peers.members()],
+            )  # fmt: skip
+        vel = np.array([step.vel_ne_m_s[0], step.vel_ne_m_s[1], self._vz()], dtype=np.float64)
+        vel = limit_velocity(vel, self.cfg.mission.max_speed_m_s, self.cfg.climb_speed_m_s)
+        return vel, self._yaw()
+
+    def _control(self, now: float) -> None:
+        """One guidance step per own position sample."""
+        self._evaluate_safety(now)
+        sp = self._compute(now)
+        if sp is not None:
+            self._send_setpoint(now, *sp)
+
+    # -- safety -----------------------------------------------------------------------------
+    def _evaluate_safety(self, now: float) -> Verdict:
+        ap = self.machine.autopilot
+        before = len(self.safety.events)
+        v = self.safety.evaluate(
+            now,
+            SafetyInputs(
+                heartbeat_at_s=self.hb_at_s,
+                position_at_s=self.gpi_at_s,
+                mode=self.mode_name(),
+                armed=self.armed,
+                own_ne_m=self.own_ne_m,
+                target_ne_m=self.target_ne_m,
+                our_mode=self.machine.confirmed_mode if not self.ending else None,
+                armed_by_us=self.armed_by_us,
+                failsafe_mode=ap.hold_mode if ap is not None else "",
+            ),
+        )
+        for text in self.safety.events[before:]:
+            self.event("warning", f"safety: {text}")
+        if v in (Verdict.TAKEN_OVER, Verdict.LINK_LOST, Verdict.IDLE) and self.commanding:
+            self.commanding = False
+        elif v is Verdict.RESUME:
+            self.event("info", "resuming: restarting the start-up sequence")
+            self.machine = self._new_machine()
+            self.safety.acknowledge_resume()
+            self.commanding = True
+        elif v is Verdict.GEOFENCE and self._fatal is None:
+            self._fatal = Outcome.GEOFENCE
+            self._wake.set()
+        return v
+
+    # -- periodic work ------------------------------------------------------------------------
+    async def _tick_loop(self) -> None:
+        tick_s = 0.1  # start-up and safety tick (simulation seconds)
+        resend_s = 1.0 / self.cfg.resend_rate_hz
+        last_hb = -math.inf
+        while True:
+            now = self.now()
+            if now - last_hb >= 1.0:
+                last_hb = now
+                self.send_msg(
+                    self.tx.mav.heartbeat_encode(
+                        MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
+                    )
+                )
+            for ev in self.peers.expire(now):
+                self.event("info", f"peer {ev.sysid} left: team of {ev.n_team}")
+            self._evaluate_safety(now)
+            if self.commanding and not self.ending and not self.machine.done:
+                obs = self.observed()
+                for cmd in self.machine.step(now, obs):
+                    self._spawn(self._run_command(cmd.label, cmd.command, cmd.params))
+                for text in self.machine.events:
+                    self.event("info", f"start-up: {text}")
+                self.machine.events.clear()
+                if self.armed and self.machine.phase in (Phase.CLIMB, Phase.CONTROL):
+                    self.armed_by_us = True
+                if self.machine.phase is Phase.FAILED and self._fatal is None:
+                    self._fatal = Outcome.STARTUP_FAILED
+                    self._wake.set()
+                if (
+                    self.machine.phase is Phase.PRESTREAM
+                    and self.own_ne_m is not None
+                    and np.hypot(*(self.own_ne_m - self.target_ne_m)) > self.cfg.geofence_radius_m
+                ):
+                    self.machine.failure = (
+                        f"vehicle is outside the {self.cfg.geofence_radius_m:g} m geofence "
+                        "around the target before take-off"
+                    )
+                    self.machine.phase = Phase.FAILED
+            if now - self.last_sent_at_s >= resend_s and self.commanding:
+                kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
+                sp: tuple[NDArray[np.float64], float] | None = None
+                if kind is SetpointKind.GUIDANCE and self.safety.verdict is Verdict.OK:
+                    sp = self.last_setpoint  # no new sample: re-send the last command
+                if sp is None and kind is not SetpointKind.NONE:
+                    sp = self._compute(now)
+                if sp is not None:
+                    self._send_setpoint(now, *sp)
+            self._wake.clear()
+            wait_s = tick_s
+            if self.commanding:
+                wait_s = min(wait_s, self.last_sent_at_s + resend_s - self.now())
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), max(wait_s, 0.0005) / self.cfg.time_scale)
+            if self._fatal is not None:
+                return
+
+    async def _peer_loop(self) -> None:
+        period_wall = 1.0 / (self.cfg.peer_rate_hz * self.cfg.time_scale)
+        while True:
+            now = self.now()
+            if (
+                self.gpi is not None
+                and self.gpi_at_s is not None
+                and now - self.gpi_at_s <= self.cfg.position_timeout_s
+            ):
+                self.exchange.send_position(self.gpi)
+            await asyncio.sleep(period_wall)
+
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.ensure_future(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _run_command(self, label: str, command: int, params: tuple[float, ...]) -> None:
+        assert self.sender is not None
+        self.log.info("command %s", label)
+        result = await self.sender.send_command(
+            command, params, label=label, ack_timeout_s=0.5 / self.cfg.time_scale
+        )
+        self.machine.on_result(label, result, self.now())
+        self._wake.set()
+
+    # -- end action ---------------------------------------------------------------------------
+    async def end_action(self, budget_wall_s: float) -> None:
+        """Hand the vehicle to the firmware's hold / land / RTL, within ``budget_wall_s``."""
+        deadline = time.monotonic() + budget_wall_s
+        ap = self.machine.autopilot
+        flying = self.armed and self.machine.confirmed_mode is not None
+        if not self.commanding or ap is None or self.sender is None or not flying:
+            why = "not commanding" if not self.commanding else "vehicle not under our control"
+            self.event("info", f"end action skipped: {why}")
+            self.commanding = False
+            return
+        mode = {"hold": ap.hold_mode, "land": ap.land_mode, "rtl": ap.rtl_mode}[self.cfg.end_action]
+        self.ending = True  # keep streaming a hover while the mode changes
+        self.event("info", f"end action {self.cfg.end_action}: mode {mode}")
+        result = None
+        with contextlib.suppress(TimeoutError):
+            result = await asyncio.wait_for(
+                self.sender.send_command(
+                    MAV_CMD_DO_SET_MODE,
+                    ap.set_mode_params(mode),
+                    label=f"end mode {mode}",
+                    ack_timeout_s=min(0.4, budget_wall_s / 4),
+                    attempts=2,
+                ),
+                max(0.05, deadline - time.monotonic() - 0.3),
+            )
+        while time.monotonic() < deadline - 0.05 and self.mode_name() != mode:
+            await asyncio.sleep(0.02)
+        shown = self.mode_name()
+        if shown == mode:
+            self.event("info", f"end action: HEARTBEAT shows {mode}")
+        else:
+            self.event(
+                "warning", f"end action: {mode} not confirmed (ACK {result}, HEARTBEAT {shown})"
+            )
+        self.commanding = False
+
+    # -- run ----------------------------------------------------------------------------------
+    def _mission_record(self) -> dict[str, Any]:
+        m = asdict(self.cfg.mission)
+        m.update(
+            vehicle_index=self.cfg.vehicle_index,
+            target_lat_deg=self.cfg.target_lat_deg,
+            target_lon_deg=self.cfg.target_lon_deg,
+            altitude_m=self.cfg.altitude_m,
+            connect=self.cfg.connect,
+            end_action=self.cfg.end_action,
+            time_scale=self.cfg.time_scale,
+        )
+        if self.cfg.origin_lla is not None:
+            m.update(
+                origin_lat_deg=self.cfg.origin_lla[0],
+                origin_lon_deg=self.cfg.origin_lla[1],
+                origin_alt_m=self.cfg.origin_lla[2],
+            )
+        return m
+
+    async def run(self, stop: asyncio.Event, log_start_unix_ns: int | None = None) -> Outcome:
+        """Fly until ``stop`` is set (then end action) or a fatal condition."""
+        d = self.dispatcher
+        d.on("HEARTBEAT", self._on_heartbeat)
+        d.on("GLOBAL_POSITION_INT", self._on_gpi)
+        d.on("EKF_STATUS_REPORT", self._on_ekf)
+        d.on("SYSTEM_TIME", self._on_system_time)
+        if self.cfg.log_path is not None:
+            from bridge.flightlog import FlightLogWriter
+
+            self.cfg.log_path.parent.mkdir(parents=True, exist_ok=True)
+            self._flog = FlightLogWriter(
+                self.cfg.log_path,
+                mission=self._mission_record(),
+                start_unix_ns=log_start_unix_ns
+                if log_start_unix_ns is not None
+                else time.time_ns(),
+            )
+        try:
+            await self.link.start()
+            await self.exchange.start()
+            self.event("info", f"listening on {self.spec}; waiting for an autopilot HEARTBEAT")
+            tick = asyncio.ensure_future(self._tick_loop())
+            peer = asyncio.ensure_future(self._peer_loop())
+            stopper = asyncio.ensure_future(stop.wait())
+            try:
+                await asyncio.wait({tick, stopper}, return_when=asyncio.FIRST_COMPLETED)
+                if tick.done() and tick.exception() is not None:
+                    raise tick.exception()  # type: ignore[misc]
+                if stop.is_set():
+                    tick.cancel()
+                    await self.end_action(1.6)
+                    return Outcome.STOPPED
+                if self._fatal is Outcome.GEOFENCE:
+                    await self.end_action(3.0)
+                    return Outcome.GEOFENCE
+                raise StartupFailed(self.machine.failure or "start-up failed")
+            finally:
+                for t in (tick, peer, stopper, *self._tasks):
+                    t.cancel()
+                await asyncio.gather(tick, peer, stopper, *self._tasks, return_exceptions=True)
+        finally:
+            await self.exchange.close()
+            await self.link.close()
+            if self._flog is not None:
+                self._flog.close()

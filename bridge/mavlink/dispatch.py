@@ -1,0 +1,67 @@
+"""Inbound dispatch by a table of handlers, plus ``expect`` for awaited replies.
+
+Handlers are registered per message type (``"HEARTBEAT"``); a type with no handler is
+reported once at debug level. ``expect(type, match, timeout_s)`` waits for the next message
+of ``type`` for which ``match(msg)`` holds, and always removes its waiter (``finally``),
+whether it got the message, timed out or was cancelled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+Handler = Callable[[Any], None]
+
+
+class Dispatcher:
+    def __init__(self, label: str = "") -> None:
+        self._handlers: dict[str, list[Handler]] = {}
+        self._waiters: list[tuple[str, Callable[[Any], bool], asyncio.Future[Any]]] = []
+        self._unknown: set[str] = set()
+        self._label = label
+
+    def on(self, msg_type: str, handler: Handler) -> None:
+        self._handlers.setdefault(msg_type, []).append(handler)
+
+    def dispatch(self, msg: Any) -> None:
+        kind = msg.get_type()
+        for w_type, match, fut in list(self._waiters):
+            if w_type == kind and not fut.done() and match(msg):
+                fut.set_result(msg)
+        handlers = self._handlers.get(kind)
+        if handlers is None:
+            if kind not in self._unknown:
+                self._unknown.add(kind)
+                log.debug("%s: no handler for %s (reported once)", self._label, kind)
+            return
+        for h in handlers:
+            h(msg)
+
+    async def expect(
+        self,
+        msg_type: str,
+        match: Callable[[Any], bool],
+        timeout_s: float,
+        send: Callable[[], object] | None = None,
+    ) -> Any:
+        """The next ``msg_type`` message with ``match(msg)``; ``TimeoutError`` after timeout.
+
+        ``send`` (if given) is called once the waiter is in place, so a reply that comes
+        back at once cannot be missed.
+        """
+        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+        entry = (msg_type, match, fut)
+        self._waiters.append(entry)
+        try:
+            if send is not None:
+                send()
+            return await asyncio.wait_for(fut, timeout_s)
+        finally:
+            self._waiters.remove(entry)
+            if not fut.done():
+                fut.cancel()

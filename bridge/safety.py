@@ -1,0 +1,160 @@
+"""Failsafe rules of the daemon (pure: state in, verdict out, time passed in).
+
+Rules, in order of precedence:
+
+1. Pilot takeover: once the daemon has seen *its* mode (OFFBOARD / GUIDED) confirmed, a
+   HEARTBEAT showing another mode, or disarmed, while the link is healthy, means someone
+   else took the vehicle. Verdict ``TAKEN_OVER``, latched forever: stop commanding at
+   once and never switch back.
+2. Link loss: no autopilot HEARTBEAT for ``link_timeout_s`` -> ``LINK_LOST``: stop
+   commanding and let the autopilot's own failsafe act. When heartbeats return the
+   verdict is ``RESUME`` if resuming is configured *and* the vehicle is in the daemon's
+   mode or in the firmware's own failsafe hold (what an offboard-loss failsafe leaves it
+   in); any other mode then is a pilot's, so ``TAKEN_OVER``. Without resume: ``IDLE``,
+   latched.
+3. Geofence: own horizontal distance from the target above ``geofence_radius_m`` ->
+   ``GEOFENCE``, latched: the daemon runs its end action and stops.
+4. Stale own position: the last own GLOBAL_POSITION_INT older than
+   ``position_timeout_s`` -> ``STALE``: command zero velocity until a fresh one arrives.
+
+Otherwise ``OK``. Each change of verdict is reported once as an event string.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class Verdict(enum.Enum):
+    OK = "ok"
+    STALE = "stale_position"
+    LINK_LOST = "link_lost"
+    RESUME = "resume"
+    IDLE = "idle"
+    GEOFENCE = "geofence"
+    TAKEN_OVER = "taken_over"
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    link_timeout_s: float = 3.0
+    position_timeout_s: float = 0.5
+    geofence_radius_m: float = 1000.0
+    resume_after_link_loss: bool = False
+
+
+@dataclass(frozen=True)
+class SafetyInputs:
+    """One evaluation's view. ``mode`` is the name HEARTBEAT shows (None if unknown)."""
+
+    heartbeat_at_s: float | None
+    position_at_s: float | None
+    mode: str | None
+    armed: bool
+    own_ne_m: NDArray[np.float64] | None
+    target_ne_m: NDArray[np.float64]
+    #: the mode this daemon set and saw confirmed; None before that
+    our_mode: str | None
+    #: the daemon has seen the vehicle armed (after its own arm command)
+    armed_by_us: bool
+    #: the firmware's failsafe hold mode (accepted on resume)
+    failsafe_mode: str
+
+
+@dataclass
+class SafetyMonitor:
+    limits: SafetyLimits
+    verdict: Verdict = Verdict.OK
+    events: list[str] = field(default_factory=list)
+    _latched: Verdict | None = None
+    _link_lost: bool = False
+
+    def evaluate(self, now_s: float, x: SafetyInputs) -> Verdict:
+        v = self._decide(now_s, x)
+        if v is not self.verdict:
+            self.events.append(f"{self.verdict.value} -> {v.value}: {self._why(now_s, x, v)}")
+            self.verdict = v
+        return v
+
+    def acknowledge_resume(self) -> None:
+        """The daemon restarted its start-up sequence after a link loss."""
+        self._link_lost = False
+        self.verdict = Verdict.OK
+
+    def _decide(self, now_s: float, x: SafetyInputs) -> Verdict:
+        if self._latched is not None:
+            return self._latched
+        hb_fresh = (
+            x.heartbeat_at_s is not None and now_s - x.heartbeat_at_s <= self.limits.link_timeout_s
+        )
+        if x.heartbeat_at_s is not None and not hb_fresh:
+            self._link_lost = True
+            return Verdict.LINK_LOST
+        if self._link_lost:
+            if not self.limits.resume_after_link_loss:
+                self._latched = Verdict.IDLE
+                return Verdict.IDLE
+            if x.mode in (x.our_mode, x.failsafe_mode) and (x.armed or not x.armed_by_us):
+                return Verdict.RESUME
+            self._latched = Verdict.TAKEN_OVER
+            return Verdict.TAKEN_OVER
+        if (
+            x.our_mode is not None
+            and hb_fresh
+            and (x.mode != x.our_mode or (x.armed_by_us and not x.armed))
+        ):
+            self._latched = Verdict.TAKEN_OVER
+            return Verdict.TAKEN_OVER
+        if x.own_ne_m is not None and x.armed_by_us:
+            dist = float(np.hypot(*(x.own_ne_m - x.target_ne_m)))
+            if dist > self.limits.geofence_radius_m:
+                self._latched = Verdict.GEOFENCE
+                return Verdict.GEOFENCE
+        if x.position_at_s is None or now_s - x.position_at_s > self.limits.position_timeout_s:
+            return Verdict.STALE
+        return Verdict.OK
+
+    def _why(self, now_s: float, x: SafetyInputs, v: Verdict) -> str:
+        if v is Verdict.TAKEN_OVER:
+            return (
+                f"HEARTBEAT shows mode {x.mode} armed={x.armed}, we set {x.our_mode}: "
+                "someone else has the vehicle; not commanding any more"
+            )
+        if v is Verdict.LINK_LOST:
+            age = now_s - (x.heartbeat_at_s or now_s)
+            return f"no autopilot HEARTBEAT for {age:.1f} s; stopped commanding"
+        if v is Verdict.IDLE:
+            return "link back; not resuming (resume_after_link_loss is off)"
+        if v is Verdict.RESUME:
+            return f"link back in mode {x.mode}; resuming"
+        if v is Verdict.GEOFENCE:
+            return f"outside the {self.limits.geofence_radius_m:g} m geofence around the target"
+        if v is Verdict.STALE:
+            since = "never" if x.position_at_s is None else f"{now_s - x.position_at_s:.2f} s old"
+            return f"own position {since}; commanding zero velocity"
+        return "all clear"
+
+
+def limit_velocity(
+    vel_ned_m_s: NDArray[np.float64], max_horizontal_m_s: float, max_vertical_m_s: float
+) -> NDArray[np.float64]:
+    """Clamp the horizontal norm and the vertical magnitude; NaN/inf become zero."""
+    v = np.where(np.isfinite(vel_ned_m_s), vel_ned_m_s, 0.0).astype(np.float64)
+    h = math.hypot(float(v[0]), float(v[1]))
+    if h > max_horizontal_m_s:
+        v[:2] *= max_horizontal_m_s / h
+    v[2] = min(max(float(v[2]), -max_vertical_m_s), max_vertical_m_s)
+    return v
+
+
+def altitude_hold_vz_m_s(
+    rel_alt_m: float, altitude_m: float, gain_1_s: float, max_climb_m_s: float
+) -> float:
+    """Down velocity (NED, + is down) from a proportional altitude hold, saturated."""
+    vz = -gain_1_s * (altitude_m - rel_alt_m)
+    return min(max(vz, -max_climb_m_s), max_climb_m_s)

@@ -1,0 +1,112 @@
+"""Failsafe rules with a hand-advanced clock."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bridge.safety import (
+    SafetyInputs,
+    SafetyLimits,
+    SafetyMonitor,
+    Verdict,
+    altitude_hold_vz_m_s,
+    limit_velocity,
+)
+
+BASE = SafetyInputs(
+    heartbeat_at_s=10.0,
+    position_at_s=10.0,
+    mode="OFFBOARD",
+    armed=True,
+    own_ne_m=np.array([50.0, 0.0]),
+    target_ne_m=np.zeros(2),
+    our_mode="OFFBOARD",
+    armed_by_us=True,
+    failsafe_mode="AUTO.LOITER",
+)
+
+
+def mon(**kw: object) -> SafetyMonitor:
+    return SafetyMonitor(SafetyLimits(**kw))  # type: ignore[arg-type]
+
+
+def test_all_clear() -> None:
+    m = mon()
+    assert m.evaluate(10.1, BASE) is Verdict.OK
+    assert m.events == []
+
+
+def test_stale_position_then_fresh_again() -> None:
+    m = mon(position_timeout_s=0.5)
+    assert m.evaluate(10.6, replace(BASE, heartbeat_at_s=10.6)) is Verdict.STALE
+    assert m.evaluate(10.7, replace(BASE, heartbeat_at_s=10.7, position_at_s=10.7)) is Verdict.OK
+    assert len(m.events) == 2 and "zero velocity" in m.events[0]
+
+
+def test_mode_change_we_did_not_make_is_latched_takeover() -> None:
+    m = mon()
+    x = replace(BASE, mode="POSCTL")
+    assert m.evaluate(10.1, x) is Verdict.TAKEN_OVER
+    # Even if the mode goes back to ours, the daemon never takes the vehicle back.
+    assert m.evaluate(10.2, BASE) is Verdict.TAKEN_OVER
+    assert "someone else" in m.events[0]
+
+
+def test_disarm_by_someone_else_is_takeover() -> None:
+    assert mon().evaluate(10.1, replace(BASE, armed=False)) is Verdict.TAKEN_OVER
+
+
+def test_no_takeover_rule_before_our_mode_is_confirmed() -> None:
+    x = replace(BASE, mode="POSCTL", our_mode=None, armed_by_us=False, armed=False)
+    assert mon().evaluate(10.1, x) is Verdict.OK
+
+
+def test_link_loss_without_resume_goes_idle_for_good() -> None:
+    m = mon(link_timeout_s=3.0)
+    assert m.evaluate(13.5, replace(BASE, position_at_s=13.5)) is Verdict.LINK_LOST
+    back = replace(BASE, heartbeat_at_s=20.0, position_at_s=20.0, mode="AUTO.LOITER")
+    assert m.evaluate(20.0, back) is Verdict.IDLE
+    assert m.evaluate(21.0, replace(back, mode="OFFBOARD")) is Verdict.IDLE
+
+
+def test_link_loss_with_resume_resumes_from_failsafe_hold() -> None:
+    m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
+    assert m.evaluate(14.0, BASE) is Verdict.LINK_LOST
+    back = replace(BASE, heartbeat_at_s=20.0, position_at_s=20.0, mode="AUTO.LOITER")
+    assert m.evaluate(20.0, back) is Verdict.RESUME
+    m.acknowledge_resume()
+    assert m.evaluate(20.1, replace(back, our_mode=None, armed_by_us=False)) is Verdict.OK
+
+
+def test_link_back_in_a_pilot_mode_is_takeover_even_with_resume() -> None:
+    m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
+    m.evaluate(14.0, BASE)
+    back = replace(BASE, heartbeat_at_s=20.0, position_at_s=20.0, mode="POSCTL")
+    assert m.evaluate(20.0, back) is Verdict.TAKEN_OVER
+
+
+def test_geofence_breach_latched() -> None:
+    m = mon(geofence_radius_m=200.0)
+    out = replace(BASE, own_ne_m=np.array([150.0, 150.0]))
+    assert m.evaluate(10.1, out) is Verdict.GEOFENCE
+    assert m.evaluate(10.2, BASE) is Verdict.GEOFENCE
+
+
+def test_takeover_beats_stale_position() -> None:
+    x = replace(BASE, mode="POSCTL", position_at_s=0.0)
+    assert mon().evaluate(10.1, x) is Verdict.TAKEN_OVER
+
+
+def test_speed_limit_and_nan() -> None:
+    v = limit_velocity(np.array([30.0, 40.0, -9.0]), 5.0, 2.0)
+    assert np.hypot(v[0], v[1]) == pytest.approx(5.0)
+    assert v[2] == -2.0
+    assert np.all(limit_velocity(np.array([np.nan, np.inf, 1.0]), 5, 2)[:2] == 0.0)
+
+
+def test_altitude_hold_sign_and_saturation() -> None:
+    assert altitude_hold_vz_m_s(0.0, 20.0, 1.0, 2.0) == -2.0  # below: climb (NED up < 0)
+    assert altitude_hold_vz_m_s(20.5, 20.0, 1.0, 2.0) == pytest.approx(0.5)
