@@ -4,13 +4,17 @@ B0 ("dnf"): the navigation function without the spacing term (kappa = 0), the
 behaviour of the paper's refs [19, 20]: every point of the sweet-spot circle is a goal.
 
 B1 ("fim"): gradient ascent on J_i = log det(sum_l F_l) + log G_i, the team's
-D-optimality criterion plus the same collision function as a barrier:
+D-optimality criterion plus the same collision function as a barrier, with a
+per-vehicle Newton step size along the vehicle's own range:
 
-    u_i = sat_{v_max}(K grad_{q_i} J_i),   K = 1 / (tau h_rr)
+    u_i = sat_{v_max}(grad_{q_i} J_i / (tau |d^2 log det / d r_i^2|))
 
-h_rr = 4 b1 (1 - 2 b1) / (N sigma0) is the curvature of log det along r_i at the
-optimum, so K gives the radial mode the same time constant tau as the NF law; the
-bearing mode is what the determinant barely sees (paper, Sec. 1 and its ref [14]).
+A plain fixed gain fails from our starts: a vehicle 100 m outside the sweet spot
+holds ~1e-4 of the team's information, so its gradient is ~1e-5 and it never
+moves. Dividing by the radial curvature makes the radial step a Newton step (about
+(r - b2) / tau near the circle, v_max far out), i.e. the same time constant tau as
+the NF law. The bearing mode moves at |grad_t| / curvature_r: what the determinant
+barely sees (paper, Sec. 1 and its ref [14]) is exactly what stays slow.
 """
 
 from __future__ import annotations
@@ -19,12 +23,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.guidance.config import MissionConfig
-from bridge.guidance.fisher import info_weight, info_weight_dr
+from bridge.guidance.fisher import info_weight, info_weight_dr, info_weight_drr
 
 Array = NDArray[np.float64]
 
-# Floor on h_rr: at b1 = 1/2 the curvature of log alpha at the sweet spot vanishes.
-_MIN_CURVATURE = 1e-6
+# Floor on the curvature (inflection points of alpha, and b1 = 1/2 where it vanishes
+# at the sweet spot): the step then saturates at v_max.
+_MIN_CURVATURE = 1e-12
 
 
 def log_det_gradient(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:
@@ -68,17 +73,31 @@ def log_obstacle_gradient(q_ne_m: Array, cfg: MissionConfig) -> Array:
     return np.asarray(np.sum((dc / c * (2.0 / span2))[..., None] * diff, axis=-2))
 
 
-def fim_gain(n: int, cfg: MissionConfig) -> float:
-    """K = 1 / (tau h_rr), h_rr = 4 b1 (1 - 2 b1) / (N sigma0)."""
-    h_rr = max(4.0 * cfg.b1 * (1.0 - 2.0 * cfg.b1) / (n * cfg.sigma0_m2), _MIN_CURVATURE)
-    return 1.0 / (cfg.tau_s * h_rr)
+def log_det_radial_curvature(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:
+    """|d^2 log det / d r_i^2| for every i, shape (..., N).
+
+    With D = S^2 - |C|^2: D_r = 2 alpha' (S - Re(conj(C) z)), D_rr = 2 alpha'' (S -
+    Re(conj(C) z)) (the alpha'^2 terms cancel since |z| = 1), and
+    d^2 log D / d r^2 = D_rr / D - (D_r / D)^2.
+    """
+    d = q_ne_m - target_ne_m[..., None, :]
+    r = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-9)
+    alpha = info_weight(r, cfg)
+    z = (d[..., 0] + 1j * d[..., 1]) ** 2 / r**2
+    s = alpha.sum(axis=-1)
+    c = (alpha * z).sum(axis=-1)
+    dmat = np.maximum(s**2 - np.abs(c) ** 2, 1e-300)[..., None]
+    lever = s[..., None] - (np.conj(c)[..., None] * z).real
+    d_r = 2.0 * info_weight_dr(r, cfg) * lever
+    d_rr = 2.0 * info_weight_drr(r, cfg) * lever
+    return np.asarray(np.abs(d_rr / dmat - (d_r / dmat) ** 2))
 
 
 def fim_team_velocity(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:
     """B1 commanded velocities (..., N, 2), saturated at v_max."""
-    n = q_ne_m.shape[-2]
     g = log_det_gradient(q_ne_m, target_ne_m, cfg) + log_obstacle_gradient(q_ne_m, cfg)
-    u = fim_gain(n, cfg) * g
+    h = np.maximum(log_det_radial_curvature(q_ne_m, target_ne_m, cfg), _MIN_CURVATURE)
+    u = g / (cfg.tau_s * h)[..., None]
     norm = np.linalg.norm(u, axis=-1, keepdims=True)
     scale = np.minimum(1.0, cfg.max_speed_m_s / np.maximum(norm, 1e-300))
     return np.asarray(u * scale)

@@ -39,6 +39,20 @@ def info_weight_dr(r_m: Array, cfg: MissionConfig) -> Array:
     return -ds / sigma**2 + 4.0 * cfg.b1**2 * e / sigma**2 - 4.0 * cfg.b1**2 * e**2 * ds / sigma**3
 
 
+def info_weight_drr(r_m: Array, cfg: MissionConfig) -> Array:
+    """d^2 alpha / d r^2, analytic, via x = (r - b2)^2 and A(x) = (s0 + c x) / (s0 + b1 x)^2,
+    c = b1 + 2 b1^2: alpha'' = 2 A'(x) + 4 (r - b2)^2 A''(x)."""
+    e = r_m - cfg.radius_m
+    x = e**2
+    b1, s0 = cfg.b1, cfg.sigma0_m2
+    c = b1 + 2.0 * b1**2
+    sigma = s0 + b1 * x
+    numer = s0 * (c - 2.0 * b1) - b1 * c * x
+    a_x = numer / sigma**3
+    a_xx = (-b1 * c * sigma - 3.0 * b1 * numer) / sigma**4
+    return 2.0 * a_x + 4.0 * x * a_xx
+
+
 def bearings_rad(q_ne_m: Array, target_ne_m: Array) -> Array:
     """beta_i: bearing of vehicle i seen from the target, atan2(east, north)."""
     d = q_ne_m - target_ne_m[..., None, :]

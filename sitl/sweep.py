@@ -1,0 +1,141 @@
+"""``nf-sitl sweep``: batch simulation over team sizes and seeds, JSON lines or a table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any, TextIO
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from bridge.guidance import MissionConfig
+from sitl.batch import BatchResult, parse_counts, parse_seeds, simulate
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicles", default="3,5,8", help="comma list of team sizes (default 3,5,8)")
+    p.add_argument("--seeds", default="0:100", help="START:STOP or a comma list (default 0:100)")
+    p.add_argument(
+        "--method",
+        default="nf",
+        help="comma list of nf (this project), dnf (B0: no spacing term), "
+        "fim (B1: ascent on log det FIM); default nf",
+    )
+    p.add_argument("--duration", type=float, default=600.0, help="simulated seconds (600)")
+    p.add_argument("--dt", type=float, default=0.05, help="Euler step in seconds (0.05)")
+    p.add_argument("--radius", type=float, default=50.0, help="sweet-spot radius b2, m (50)")
+    p.add_argument(
+        "--collision-radius", type=float, default=5.0, help="collision radius delta_1, m (5)"
+    )
+    p.add_argument("--max-speed", type=float, default=5.0, help="speed limit v_max, m/s (5)")
+    p.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
+
+
+def summary_row(res: BatchResult) -> dict[str, Any]:
+    """Aggregate of one (method, N) batch: success rate and T_conv/T_lb quantiles."""
+    ms = res.metrics
+    ratios = [m.t_conv_s / m.t_lb_s for m in ms if m.t_conv_s is not None and m.t_lb_s > 0]
+    conv = [m.t_conv_s for m in ms if m.t_conv_s is not None]
+    return {
+        "method": res.method,
+        "n": res.n,
+        "runs": len(ms),
+        "success": sum(m.success for m in ms),
+        "eta_d_median": float(np.median([m.eta_d for m in ms])),
+        "spacing_error_deg_median": float(np.median([m.spacing_error_deg for m in ms])),
+        "spacing_error_deg_max": float(max(m.spacing_error_deg for m in ms)),
+        "min_distance_m": float(min(m.min_distance_m for m in ms)),
+        "collisions": sum(m.collisions for m in ms),
+        "converged": len(conv),
+        "t_conv_s_median": float(np.median(conv)) if conv else math.nan,
+        "ratio_median": float(np.median(ratios)) if ratios else math.nan,
+        "ratio_max": float(max(ratios)) if ratios else math.nan,
+    }
+
+
+def render_table(rows: list[dict[str, Any]], console: Console) -> None:
+    table = Table(title="nf-sitl sweep")
+    for col in (
+        "method",
+        "N",
+        "success",
+        "eta_D med",
+        "spacing err med/max deg",
+        "min dist m",
+        "collisions",
+        "converged",
+        "T_conv med s",
+        "T_conv/T_lb med/max",
+    ):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(
+            r["method"],
+            str(r["n"]),
+            f"{r['success']}/{r['runs']}",
+            f"{r['eta_d_median']:.4f}",
+            f"{r['spacing_error_deg_median']:.2f} / {r['spacing_error_deg_max']:.2f}",
+            f"{r['min_distance_m']:.2f}",
+            str(r["collisions"]),
+            f"{r['converged']}/{r['runs']}",
+            f"{r['t_conv_s_median']:.1f}",
+            f"{r['ratio_median']:.2f} / {r['ratio_max']:.2f}",
+        )
+    console.print(table)
+
+
+@contextmanager
+def _progress(enabled: bool, total: int) -> Iterator[Any]:
+    if not enabled:
+        yield None
+        return
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    ) as bar:
+        yield bar
+
+
+def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    counts = parse_counts(args.vehicles)
+    seeds = parse_seeds(args.seeds)
+    methods = [m.strip() for m in args.method.split(",") if m.strip()]
+    cfg = MissionConfig(
+        radius_m=args.radius,
+        collision_radius_m=args.collision_radius,
+        max_speed_m_s=args.max_speed,
+        sensing_radius_m=3.0 * args.collision_radius,
+    )
+    for n in counts:
+        cfg.check_team(n)
+    rows = []
+    show = not args.json and sys.stderr.isatty()
+    with _progress(show, len(methods) * len(counts)) as bar:
+        for method in methods:
+            for n in counts:
+                task = bar.add_task(f"{method} N={n}", total=1.0) if bar else None
+
+                def tick(k: int, steps: int, task: Any = task) -> None:
+                    if bar is not None:
+                        bar.update(task, completed=k / steps)
+
+                res = simulate(method, n, seeds, cfg, args.duration, args.dt, progress=tick)
+                if args.json:
+                    for rec in res.records():
+                        out.write(json.dumps(rec) + "\n")
+                    out.flush()
+                rows.append(summary_row(res))
+    if not args.json:
+        render_table(rows, Console(file=out, width=160))
+    return 0
