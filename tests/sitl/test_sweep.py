@@ -68,7 +68,7 @@ def test_sweep_json_has_the_contract_fields_per_run() -> None:
     recs = [json.loads(line) for line in p.stdout.splitlines()]
     assert len(recs) == 6
     for r in recs:
-        assert FIELDS <= set(r)
+        assert set(r) >= FIELDS
         assert len(r["final_north_east_m"]) == r["n"]
         assert r["method"] == "nf" and r["success"] is True and r["collisions"] == 0
     assert [r["seed"] for r in recs] == [0, 1, 2, 0, 1, 2]
