@@ -376,7 +376,7 @@ class Vehicle:
         if self.landed == LandedState.TAKEOFF and s.down_m <= self._takeoff_down_m + 1e-6:
             self.landed = LandedState.IN_AIR
             self._set_hold_here()
-            if self.p.name == "px4":
+            if self.p.name == "px4" and self.mode == self.ap.takeoff_mode:
                 self._set_mode(self.ap.hold_mode, "takeoff complete")
         if self.p.name == "px4":
             self._px4_timers(now_s)
@@ -432,6 +432,9 @@ class Vehicle:
             return
         self.mode = mode
         self._rtl_phase = ""
+        takeoff_aborted = self.landed == LandedState.TAKEOFF and mode != self.ap.takeoff_mode
+        if takeoff_aborted and self.p.name == "px4":
+            self.landed = LandedState.IN_AIR  # a mode change aborts PX4's takeoff
         if mode != self.ap.offboard_mode:
             self._set_hold_here()
         if mode == self.ap.land_mode and self.landed == LandedState.IN_AIR:

@@ -1,0 +1,122 @@
+"""Helpers of the mock-autopilot tests: free ports, a mock process, a pymavlink client."""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from bridge.mavlink.codec import MavlinkCodec
+
+MOCK = [sys.executable, "-m", "mock_autopilot.cli"]
+
+
+def _port_free(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("0.0.0.0", port))
+    except OSError:
+        return False
+    finally:
+        s.close()
+    return True
+
+
+def free_base_port(vehicles: int = 1, extra: int = 0) -> int:
+    """A base port P with P..P+vehicles-1, P+40..P+40+vehicles-1 and ``extra`` more free."""
+    rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - 100)
+        ports = [base + i for i in range(vehicles)] + [base + 40 + i for i in range(vehicles)]
+        ports += [base + 80 + i for i in range(extra)]
+        if all(_port_free(p) for p in ports):
+            return base
+    raise RuntimeError("no free UDP port range found")
+
+
+class MockProcess:
+    """A running ``mock-autopilot``; stopped by the fixture (terminate, wait, kill)."""
+
+    def __init__(self, args: list[str]) -> None:
+        self.args = args
+        self.proc = subprocess.Popen(
+            [*MOCK, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            cwd=Path(__file__).resolve().parents[2],
+        )
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        return self.proc.returncode
+
+
+class Client:
+    """A pymavlink-codec client on a real UDP socket (the role of a GCS or the bridge)."""
+
+    def __init__(self, port: int, sysid: int = 255, compid: int = 190) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.codec = MavlinkCodec(sysid, compid)
+        self.mav = self.codec.mav
+        self.peer: tuple[str, int] | None = None
+        self.log: list[tuple[float, Any]] = []
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def poll(self, duration_s: float = 0.0) -> list[Any]:
+        """Receive for up to ``duration_s`` (at least one read attempt); return messages."""
+        out = []
+        end = time.monotonic() + duration_s
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                data = b""
+            if data:
+                self.peer = (addr[0], addr[1])
+                now = time.monotonic()
+                for m in self.codec.parse_buffer(data):
+                    self.log.append((now, m))
+                    out.append(m)
+            if time.monotonic() >= end:
+                return out
+
+    def wait_for(
+        self, kind: str, cond: Callable[[Any], bool] = lambda m: True, timeout_s: float = 5.0
+    ) -> Any:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for m in self.poll(0.0):
+                if m.get_type() == kind and cond(m):
+                    return m
+        raise AssertionError(f"no {kind} matching condition within {timeout_s} s")
+
+    def send(self, msg: Any, addr: tuple[str, int] | None = None) -> None:
+        dest = addr or self.peer
+        assert dest is not None, "peer unknown: receive something first"
+        self.sock.sendto(self.codec.encode(msg), dest)
+
+    def send_raw(self, data: bytes, addr: tuple[str, int] | None = None) -> None:
+        dest = addr or self.peer
+        assert dest is not None
+        self.sock.sendto(data, dest)
+
+    def command(self, command: int, *params: float, target: int = 1, timeout_s: float = 2.0) -> Any:
+        p = [*params] + [0.0] * (7 - len(params))
+        self.send(self.mav.command_long_encode(target, 1, command, 0, *p))
+        return self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)
