@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from bridge.errors import ConfigError
 from bridge.flightlog.errors import LogFormatError
+from bridge.flightlog.metadata import REQUIRED_MISSION_KEYS
 from bridge.flightlog.reader import FlightLog, LogMessage
 from bridge.guidance import MissionConfig
 from bridge.guidance.metrics import metric_series, trajectory_metrics
@@ -30,7 +31,6 @@ from bridge.guidance.metrics import metric_series, trajectory_metrics
 Array = NDArray[np.float64]
 
 STATE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/state$")
-REQUIRED_MISSION_KEYS = ("radius_m", "collision_radius_m", "max_speed_m_s")
 
 
 @dataclass(frozen=True)

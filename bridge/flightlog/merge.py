@@ -11,9 +11,10 @@ Rules:
 * One channel per topic. A topic that appears in several inputs (``/events``,
   ``/target/state``) becomes one channel; a topic whose schema name differs between inputs
   raises :class:`TopicTypeError`. Schemas are deduplicated by (name, encoding, data).
-* Metadata: identical records are kept once. The first ``mission`` record wins; a
-  different one from a later input is kept as ``mission_conflict`` (and logged).
-  A ``merge`` record lists the inputs and which were truncated.
+* Metadata: identical records are kept once. The merged ``mission`` record holds every
+  key on which all inputs that carry it agree (per-vehicle keys such as
+  ``vehicle_index`` or ``connect`` drop out); the ``merge`` record lists the inputs, which
+  were truncated, and under ``mission_differs`` each disagreeing key's value per input.
 * The output is written to a temporary file beside it and renamed into place.
 """
 
@@ -24,11 +25,12 @@ import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
 from bridge.flightlog.errors import LogFormatError, TopicTypeError
-from bridge.flightlog.metadata import LOG_FORMAT, MISSION
+from bridge.flightlog.metadata import LOG_FORMAT, MISSION, REQUIRED_MISSION_KEYS, encode_mission
 from bridge.flightlog.reader import FlightLog, LogMessage, read_log
 
 log = logging.getLogger(__name__)
@@ -96,20 +98,38 @@ def _register(writer: Writer, logs: Sequence[FlightLog], names: Sequence[str]) -
     return channel_ids
 
 
+def merged_mission(
+    missions: Sequence[dict[str, Any]],
+) -> tuple[dict[str, Any], dict[str, list[Any]]]:
+    """(mission, differing): every key on whose value all inputs that have it agree, and
+    for the other keys the value of each input (None where absent)."""
+    keys: dict[str, None] = {}
+    for m in missions:
+        keys.update(dict.fromkeys(m))
+    agreed: dict[str, Any] = {}
+    differing: dict[str, list[Any]] = {}
+    for key in keys:
+        values = [m[key] for m in missions if key in m]
+        if all(v == values[0] for v in values):
+            agreed[key] = values[0]
+        else:
+            differing[key] = [m.get(key) for m in missions]
+    return agreed, differing
+
+
 def _write_metadata(writer: Writer, logs: Sequence[FlightLog], names: Sequence[str]) -> None:
     seen: list[tuple[str, dict[str, str]]] = []
-    mission: dict[str, str] | None = None
-    for lg, name in zip(logs, names, strict=True):
+    missions = [lg.mission for lg in logs if any(n == MISSION for n, _ in lg.metadata)]
+    differing: dict[str, list[Any]] = {}
+    if missions:
+        mission, differing = merged_mission(missions)
+        important = sorted(set(differing) & set(REQUIRED_MISSION_KEYS))
+        if important:
+            log.warning("merge: inputs disagree on %s; analysis will lack them", important)
+        writer.add_metadata(MISSION, encode_mission(mission))
+    for lg in logs:
         for rec_name, values in lg.metadata:
-            if rec_name == MISSION:
-                if mission is None:
-                    mission = values
-                elif values != mission:
-                    log.warning("merge: %s has a different mission record; kept as conflict", name)
-                    rec_name = "mission_conflict"
-                else:
-                    continue
-            if (rec_name, values) in seen:
+            if rec_name == MISSION or (rec_name, values) in seen:
                 continue
             seen.append((rec_name, values))
             writer.add_metadata(rec_name, values)
@@ -118,6 +138,7 @@ def _write_metadata(writer: Writer, logs: Sequence[FlightLog], names: Sequence[s
         {
             "inputs": json.dumps(list(names)),
             "truncated": json.dumps([lg.truncated for lg in logs]),
+            "mission_differs": json.dumps(differing, sort_keys=True),
         },
     )
 

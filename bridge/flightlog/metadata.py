@@ -27,6 +27,8 @@ from bridge.flightlog.errors import LogFormatError
 MISSION = "mission"
 MISSION_JSON_KEY = "mission_json"
 LOG_FORMAT = "nf-flightlog/1"
+#: what the metrics need (b2, delta_1, v_max); analysis refuses a log without them
+REQUIRED_MISSION_KEYS = ("radius_m", "collision_radius_m", "max_speed_m_s")
 
 
 def _plain(value: Any) -> Any:

@@ -101,10 +101,10 @@ def test_sigkill_mid_write_is_readable_up_to_last_chunk(writer_child) -> None:
 
 def test_merge_orders_by_log_time_and_keeps_everything(tmp_path: Path) -> None:
     q = circle_positions([0, 120, 240], [50.0] * 3)
-    mission = dict(MISSION, n=3)
     inputs = []
     for j in range(3):
         p = tmp_path / f"v{j + 1}.mcap"
+        mission = dict(MISSION, n=3, vehicle_index=j)  # per-vehicle key, as nf-bridge logs
         # each vehicle sampled at its own phase so the merged order interleaves
         static_flight(
             p,
@@ -115,7 +115,7 @@ def test_merge_orders_by_log_time_and_keeps_everything(tmp_path: Path) -> None:
             mission=mission,
         )
         inputs.append(p)
-    with FlightLogWriter(tmp_path / "events.mcap", mission, START_NS) as log:
+    with FlightLogWriter(tmp_path / "events.mcap", dict(MISSION, n=3), START_NS) as log:
         log.event(0.5, "info", None, "harness: all bridges up")
     inputs.append(tmp_path / "events.mcap")
     out = tmp_path / "flight.mcap"
@@ -136,9 +136,12 @@ def test_merge_orders_by_log_time_and_keeps_everything(tmp_path: Path) -> None:
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert file_order == sorted(file_order)
     assert len(file_order) == sum(counts.values())
-    assert "mission" in meta and "mission_conflict" not in meta
     assert meta["mission"]["n"] == "3"
-    assert json.loads(meta["merge"]["truncated"]) == [False] * 4
+    assert "vehicle_index" not in meta["mission"]  # disagreeing keys leave the mission ...
+    differs = json.loads(meta["merge"]["mission_differs"])
+    assert differs == {
+        "vehicle_index": [0, 1, 2, None]
+    }  # ... and are kept per input    assert json.loads(meta["merge"]["truncated"]) == [False] * 4
     merged = read_log(out)
     v2 = [m for m in merged.messages if m.topic == "/vehicle/2/state"]
     assert [m.log_time_ns for m in v2] == [
