@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from bridge.errors import ConfigError
 from bridge.flightlog.errors import LogFormatError
 from bridge.flightlog.metadata import REQUIRED_MISSION_KEYS
-from bridge.flightlog.reader import FlightLog, LogMessage
+from bridge.flightlog.reader import FlightLog, LogMessage, bad_message
 from bridge.guidance import MissionConfig
 from bridge.guidance.metrics import metric_series, trajectory_metrics
 
@@ -52,8 +52,8 @@ def vehicle_tracks(messages: Iterable[LogMessage], start_unix_ns: int) -> dict[i
         if match is None:
             continue
         d = m.data
-        rows.setdefault(int(match.group(1)), []).append(
-            (
+        try:
+            row = (
                 (m.log_time_ns - start_unix_ns) / 1e9,
                 float(d["north_m"]),
                 float(d["east_m"]),
@@ -62,7 +62,9 @@ def vehicle_tracks(messages: Iterable[LogMessage], start_unix_ns: int) -> dict[i
                 float(d.get("ve_m_s", 0.0)),
                 float(d.get("vd_m_s", 0.0)),
             )
-        )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad_message(m, exc) from exc
+        rows.setdefault(int(match.group(1)), []).append(row)
     out: dict[int, Track] = {}
     for sysid in sorted(rows):
         a = np.asarray(rows[sysid], dtype=np.float64)
@@ -105,11 +107,20 @@ def resample(tracks: Mapping[int, Track], t_s: Array) -> tuple[Array, Array]:
 
 def target_track(messages: Iterable[LogMessage], start_unix_ns: int) -> tuple[Array, Array]:
     """``/target/state`` as t_s (K,) and ne_m (K, 2)."""
-    rows = [
-        ((m.log_time_ns - start_unix_ns) / 1e9, float(m.data["north_m"]), float(m.data["east_m"]))
-        for m in messages
-        if m.topic == "/target/state"
-    ]
+    rows = []
+    for m in messages:
+        if m.topic != "/target/state":
+            continue
+        try:
+            rows.append(
+                (
+                    (m.log_time_ns - start_unix_ns) / 1e9,
+                    float(m.data["north_m"]),
+                    float(m.data["east_m"]),
+                )
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad_message(m, exc) from exc
     a = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     return a[:, 0], a[:, 1:3]
 

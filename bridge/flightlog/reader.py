@@ -198,3 +198,9 @@ def _read(stream: IO[bytes], name: str) -> FlightLog:
 def decoded(messages: Iterable[LogMessage], topic: str) -> list[tuple[int, dict[str, Any]]]:
     """(log_time_ns, decoded dict) of every message on ``topic``, in order."""
     return [(m.log_time_ns, m.data) for m in messages if m.topic == topic]
+
+
+def bad_message(msg: LogMessage, exc: Exception) -> LogFormatError:
+    """The error for a message that lacks a field or holds a wrong type."""
+    what = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)
+    return LogFormatError(f"{msg.topic} at log time {msg.log_time_ns}: {what}")

@@ -18,6 +18,7 @@ The schedule is a pure function; :func:`replay` is the thin I/O edge that reads 
 from __future__ import annotations
 
 import base64
+import binascii
 import re
 import socket
 import time
@@ -25,7 +26,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from bridge.flightlog.errors import FlightLogError
-from bridge.flightlog.reader import FlightLog
+from bridge.flightlog.reader import FlightLog, bad_message
 
 _MAVLINK_TOPIC = re.compile(r"^/vehicle/(\d+)/mavlink$")
 
@@ -49,7 +50,11 @@ def recorded_frames(log: FlightLog, direction: str = "in") -> list[Frame]:
         d = m.data
         if d.get("direction") != direction:
             continue
-        out.append(Frame(log.t_s(m), int(match.group(1)), base64.b64decode(d["data_b64"])))
+        try:
+            raw = base64.b64decode(d["data_b64"], validate=True)
+        except (KeyError, TypeError, binascii.Error) as exc:
+            raise bad_message(m, exc) from exc
+        out.append(Frame(log.t_s(m), int(match.group(1)), raw))
     return out
 
 

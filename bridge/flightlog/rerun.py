@@ -19,7 +19,7 @@ import numpy as np
 
 from bridge.flightlog.analysis import mission_config
 from bridge.flightlog.errors import LogFormatError
-from bridge.flightlog.reader import FlightLog
+from bridge.flightlog.reader import FlightLog, bad_message
 from bridge.guidance import nf_step
 
 _GUIDANCE_TOPIC = re.compile(r"^/vehicle/(\d+)/guidance$")
@@ -61,16 +61,17 @@ def rerun(log: FlightLog, overrides: Mapping[str, Any] | None = None) -> RerunRe
         if match is None:
             continue
         d = m.data
-        nbrs = np.asarray(d["neighbours_ne_m"], dtype=np.float64).reshape(-1, 2)
-        step = nf_step(
-            np.asarray(d["own_ne_m"], dtype=np.float64),
-            nbrs,
-            np.asarray(d["target_ne_m"], dtype=np.float64),
-            cfg,
-        )
-        recorded = np.asarray(d["vel_ne_m_s"], dtype=np.float64)
+        try:
+            own = np.asarray(d["own_ne_m"], dtype=np.float64).reshape(2)
+            nbrs = np.asarray(d["neighbours_ne_m"], dtype=np.float64).reshape(-1, 2)
+            target = np.asarray(d["target_ne_m"], dtype=np.float64).reshape(2)
+            recorded = np.asarray(d["vel_ne_m_s"], dtype=np.float64).reshape(2)
+            recorded_phi = float(d["phi"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad_message(m, exc) from exc
+        step = nf_step(own, nbrs, target, cfg)
         diffs.append(float(np.linalg.norm(np.asarray(step.vel_ne_m_s) - recorded)))
-        phi_diffs.append(abs(float(step.phi) - float(d["phi"])))
+        phi_diffs.append(abs(float(step.phi) - recorded_phi))
         where.append((int(match.group(1)), log.t_s(m)))
     if not diffs:
         raise LogFormatError("no /vehicle/<sysid>/guidance messages to rerun")

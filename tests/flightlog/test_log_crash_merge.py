@@ -171,3 +171,55 @@ def test_merge_accepts_a_truncated_input(tmp_path: Path) -> None:
     assert 0 < counts["/vehicle/1/state"] < 31
     assert counts["/vehicle/2/state"] == 31
     assert json.loads(dict(read_log(out).metadata)["merge"]["truncated"]) == [True, False]
+
+
+SIGNAL_CHILD = f"""
+import signal, sys, time
+from bridge.flightlog import FlightLogWriter
+log = FlightLogWriter(sys.argv[1], {MISSION!r}, {START_NS}, chunk_duration_s=0.1)
+# the handler closes the writer directly, possibly in the middle of a write
+signal.signal(signal.SIGTERM, lambda *_: log.close())
+signal.signal(signal.SIGINT, lambda *_: log.close())
+k = 0
+while not log.closed:
+    log.vehicle_state(1, k * {DT_S}, north_m=float(k), east_m=0.0, down_m=-20.0)
+    log.event(k * {DT_S}, "info", 1, "tick")
+    k += 1
+    if k % 50 == 0:
+        time.sleep(0.002)
+print(log.dropped_after_close, flush=True)
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_handler_close_finalizes_the_file(tmp_path: Path, sig: signal.Signals) -> None:
+    path = tmp_path / "signalled.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SIGNAL_CHILD, str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 30.0
+        while _count_readable(path) < 1000:
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == 0, err.decode()
+    assert int(out.decode().strip()) <= 1  # at most the write that was interrupted
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()  # footer and summary present: finalized
+        assert summary is not None and summary.statistics is not None
+        count = summary.statistics.message_count
+    log = read_log(path)
+    assert not log.truncated
+    assert len(log.messages) == count >= 1000
+    north = [m.data["north_m"] for m in log.messages if m.topic == "/vehicle/1/state"]
+    assert north == [float(k) for k in range(len(north))]

@@ -157,3 +157,23 @@ def test_cli_errors_are_one_line_with_exit_code(tmp_path: Path) -> None:
         if code == 1:
             assert proc.stderr.count("\n") == 1 and "error" in proc.stderr
             assert "Traceback" not in proc.stderr
+
+
+def test_cli_names_a_missing_field(tmp_path: Path) -> None:
+    from flightlog_helpers import MISSION, START_NS
+
+    from bridge.flightlog import FlightLogWriter
+    from bridge.flightlog import schemas as sch
+
+    path = tmp_path / "bad.mcap"
+    with FlightLogWriter(path, MISSION, START_NS) as log:
+        log.write("/vehicle/1/state", sch.VEHICLE_STATE, 0.0, {"east_m": 1.0, "down_m": 0.0})
+    proc = subprocess.run(
+        [sys.executable, "-m", "bridge.flightlog.cli", "analyze", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 1
+    assert "/vehicle/1/state" in proc.stderr and "north_m" in proc.stderr
+    assert proc.stderr.count("\n") == 1
