@@ -120,3 +120,86 @@ class Client:
         p = [*params] + [0.0] * (7 - len(params))
         self.send(self.mav.command_long_encode(target, 1, command, 0, *p))
         return self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+
+
+class CoreSim:
+    """A pure :class:`Vehicle` driven by a hand-advanced clock, with a client codec.
+
+    Inbound messages go through real MAVLink 2 encoding and decoding, as on the wire.
+    """
+
+    def __init__(self, personality: str = "px4", **cfg: Any) -> None:
+        from mock_autopilot.personality import PERSONALITIES
+        from mock_autopilot.vehicle import Vehicle, VehicleConfig
+
+        self.vehicle = Vehicle(VehicleConfig(personality=PERSONALITIES[personality], **cfg))
+        self.t = 0.0
+        self.client = MavlinkCodec(255, 190)
+        self.mav = self.client.mav
+        self.rx = MavlinkCodec(self.vehicle.cfg.sysid, 1, accept_mavlink1=False)
+        self.tx = MavlinkCodec(self.vehicle.cfg.sysid, 1)
+        self.out: list[tuple[float, Any]] = []
+
+    def wire(self, msgs: list[Any]) -> list[Any]:
+        """Round-trip the vehicle's replies through MAVLink 2 encode/decode."""
+        out = []
+        for m in msgs:
+            decoded = self.client.parse_buffer(self.tx.encode(m))
+            assert len(decoded) == 1, f"{m} did not survive encoding"
+            out += decoded
+        return out
+
+    def feed_bytes(self, data: bytes) -> list[Any]:
+        replies = []
+        for m in self.rx.parse_buffer(data):
+            replies += self.wire(self.vehicle.handle(m, self.t))
+        self.out += [(self.t, r) for r in replies]
+        return replies
+
+    def send(self, msg: Any) -> list[Any]:
+        return self.feed_bytes(self.client.encode(msg))
+
+    def command(self, command: int, *params: float, target: int = 1) -> Any:
+        p = [*params] + [0.0] * (7 - len(params))
+        replies = self.send(self.mav.command_long_encode(target, 1, command, 0, *p))
+        acks = [r for r in replies if r.get_type() == "COMMAND_ACK"]
+        assert len(acks) == 1, f"expected exactly one ACK, got {replies}"
+        return acks[0]
+
+    def set_mode(self, mode: str) -> int:
+        ap = self.vehicle.ap
+        return int(self.command(176, *ap.set_mode_params(mode)).result)
+
+    def velocity(self, vn: float, ve: float, vd: float = 0.0, mask: int = 3527) -> list[Any]:
+        return self.send(
+            self.mav.set_position_target_local_ned_encode(
+                0, self.vehicle.cfg.sysid, 1, 1, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+            )
+        )
+
+    def run(
+        self,
+        until_s: float,
+        dt_s: float = 0.02,
+        stream: tuple[float, float, float] | None = None,
+        stream_hz: float = 10.0,
+    ) -> list[Any]:
+        """Step to ``until_s`` every ``dt_s``; optionally stream a velocity setpoint."""
+        msgs = []
+        next_sp = self.t
+        while self.t < until_s - 1e-9:
+            self.t = min(self.t + dt_s, until_s)
+            if stream is not None and self.t >= next_sp - 1e-9:
+                self.velocity(*stream)
+                next_sp += 1.0 / stream_hz
+            got = self.wire(self.vehicle.step(self.t))
+            self.out += [(self.t, m) for m in got]
+            msgs += got
+        return msgs
+
+    def heartbeat_mode(self) -> str | None:
+        hb = self.vehicle._build("HEARTBEAT", self.t, None)
+        return self.vehicle.ap.heartbeat_mode(hb)
+
+    def texts(self) -> list[str]:
+        return [m.text for _, m in self.out if m.get_type() == "STATUSTEXT"]
