@@ -62,9 +62,11 @@ class MockConfig:
             raise ConfigError("base_port", self.base_port, "ports base..base+40+N must fit")
         if not 0 <= self.gcs_port <= 65535:
             raise ConfigError("gcs_port", self.gcs_port, "must be 0 (off) or a UDP port")
-        if self.gcs_port and self.base_port <= self.gcs_port < self.base_port + 40 + self.vehicles:
+        used = set(range(self.base_port, self.base_port + self.vehicles))
+        used |= set(range(self.base_port + 40, self.base_port + 40 + self.vehicles))
+        if self.gcs_port in used:
             raise ConfigError(
-                "gcs_port", self.gcs_port, "collides with the vehicle ports", "pick another"
+                "gcs_port", self.gcs_port, "collides with a vehicle port", "pick another"
             )
         _positive("speed", self.speed, upper=1000.0)
         if not (math.isfinite(self.home_lat_deg) and -90.0 < self.home_lat_deg < 90.0):

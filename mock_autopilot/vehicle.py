@@ -105,6 +105,9 @@ _EKF_INIT = (
 #: Integration grid (simulated s): physics is advanced in steps ending on multiples of
 #: this, whatever the wall-clock tick pattern, so --speed does not change the result.
 GRID_S = 0.01
+#: Tolerance of timer comparisons, so float noise in the clock cannot move a timeout by
+#: a grid step.
+EPS_S = 1e-6
 #: Position-hold gain (1/s) of the hold/position controllers.
 HOLD_GAIN_1_S = 1.0
 #: A setpoint stream counts as flowing when >= 2 arrived in the last second and the
@@ -261,7 +264,7 @@ class Vehicle:
         return round((self.t_s - self.boot_s) * 1000.0) & 0xFFFFFFFF
 
     def ekf_ready(self, now_s: float) -> bool:
-        return now_s - self.boot_s >= self.ekf_init_s
+        return now_s - self.boot_s >= self.ekf_init_s - EPS_S
 
     def stream_flowing(self, now_s: float) -> bool:
         """True if offboard setpoints arrive at >= 2 Hz (see STREAM_* constants)."""
@@ -386,17 +389,20 @@ class Vehicle:
     def _px4_timers(self, now_s: float) -> None:
         if self.mode == "OFFBOARD" and self.armed and self.setpoint is not None:
             age = now_s - self.setpoint.received_s
-            if age > self.params["COM_OF_LOSS_T"]:
+            if age > self.params["COM_OF_LOSS_T"] + EPS_S:
                 self._offboard_lost(now_s)
         elif self.mode == "OFFBOARD" and self.armed and self.setpoint is None:
             self._offboard_lost(now_s)
         if self.armed and self.landed == LandedState.ON_GROUND:
-            if not self._took_off and now_s - self._armed_s >= self.params["COM_DISARM_PRFLT"]:
+            if (
+                not self._took_off
+                and now_s - self._armed_s >= self.params["COM_DISARM_PRFLT"] - EPS_S
+            ):
                 self._disarm("auto preflight disarming")
             elif (
                 self._took_off
                 and self._touchdown_s is not None
-                and now_s - self._touchdown_s >= self.params["COM_DISARM_LAND"]
+                and now_s - self._touchdown_s >= self.params["COM_DISARM_LAND"] - EPS_S
             ):
                 self._disarm("landed")
 
@@ -413,7 +419,7 @@ class Vehicle:
             sp is not None
             and sp.kind == SetpointKind.VELOCITY
             and not self._guided_zeroed
-            and now_s - sp.received_s > self.params["GUID_TIMEOUT"]
+            and now_s - sp.received_s > self.params["GUID_TIMEOUT"] + EPS_S
         ):
             # Copter stops (velocity zero, hold altitude) but stays in GUIDED.
             sp.vel_ned_m_s = (0.0, 0.0, 0.0)
@@ -421,7 +427,7 @@ class Vehicle:
             self._guided_zeroed = True
         if self.armed and self.landed == LandedState.ON_GROUND:
             delay = self.params["DISARM_DELAY"]
-            if not self._took_off and delay > 0 and now_s - self._armed_s >= delay:
+            if not self._took_off and delay > 0 and now_s - self._armed_s >= delay - EPS_S:
                 self._disarm("auto disarm")
             elif self._took_off and self._touchdown_s is not None:
                 self._disarm("landed")
