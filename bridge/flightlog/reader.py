@@ -17,8 +17,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import lz4.frame
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from bridge.flightlog.errors import LogFormatError
@@ -109,8 +113,53 @@ class FlightLog:
         return (self.messages[-1].log_time_ns - self.messages[0].log_time_ns) / 1e9
 
 
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_payload(chunk: Chunk) -> bytes:
+    if chunk.compression == "zstd":
+        return bytes(zstandard.decompress(chunk.data, chunk.uncompressed_size))
+    if chunk.compression == "lz4":
+        return bytes(lz4.frame.decompress(chunk.data))
+    if chunk.compression == "":
+        return bytes(chunk.data)
+    raise LogFormatError(f"unsupported chunk compression {chunk.compression!r}")
+
+
+def _chunk_records(chunk: Chunk) -> Iterator[Any]:
+    """The records inside a chunk. Messages are unpacked with one struct call each: the
+    library's per-field reads cost ~15 us a message, which dominated merge and analyze."""
+    buf = _chunk_payload(chunk)
+    off, end_all = 0, len(buf)
+    while off + _RECORD_HEAD.size <= end_all:
+        opcode, length = _RECORD_HEAD.unpack_from(buf, off)
+        body = off + _RECORD_HEAD.size
+        end = body + length
+        if end > end_all:
+            raise LogFormatError("record overruns its chunk")
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(buf, body)
+            yield Message(
+                channel_id=channel_id,
+                sequence=sequence,
+                log_time=log_time,
+                publish_time=publish_time,
+                data=buf[body + _MESSAGE_HEAD.size : end],
+            )
+        elif opcode == Opcode.SCHEMA:
+            yield Schema.read(ReadDataStream(io.BytesIO(buf[body:end])))
+        elif opcode == Opcode.CHANNEL:
+            yield Channel.read(ReadDataStream(io.BytesIO(buf[body:end])))
+        off = end
+
+
 def _records(stream: IO[bytes]) -> Iterator[Any]:
-    yield from StreamReader(stream, record_size_limit=1 << 30).records
+    for record in StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30).records:
+        if isinstance(record, Chunk):
+            yield from _chunk_records(record)
+        else:
+            yield record
 
 
 def read_log(source: str | Path | bytes | IO[bytes]) -> FlightLog:

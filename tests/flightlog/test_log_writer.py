@@ -133,3 +133,17 @@ def test_time_going_back_is_clamped_per_channel() -> None:
     buf.seek(0)
     times = [m.log_time for _, _, m in make_reader(buf).iter_messages(topics=["/target/state"])]
     assert times == [START_NS + 1_000_000_000] * 2
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_every_compression_reads_back_with_both_readers(compression: str) -> None:
+    from bridge.flightlog.reader import read_log
+
+    buf = io.BytesIO()
+    with FlightLogWriter(buf, MISSION, START_NS, compression=compression) as log:
+        for k in range(30):
+            log.vehicle_state(1, 0.1 * k, north_m=float(k), east_m=0.0, down_m=-1.0)
+    buf.seek(0)
+    lib = [json.loads(m.data)["north_m"] for _, _, m in make_reader(buf).iter_messages()]
+    ours = [m.data["north_m"] for m in read_log(buf.getvalue()).messages]
+    assert lib == ours == [float(k) for k in range(30)]
