@@ -113,7 +113,7 @@ def main() -> None:
           f"python {platform.python_version()}, {os.cpu_count()} cpus")  # fmt: skip
     print(
         f"writer: {1e6 * log_s / n_steps:.0f} us per bridge step "
-        f"({5 + (1 if args.n else 0)} messages + LocationFix), "
+        "(raw in, state, LocationFix, guidance, setpoint, raw out), "
         f"{1e2 * log_s / n_steps * args.rate:.2f} % of one core per vehicle at {args.rate:g} Hz"
     )
     print(
