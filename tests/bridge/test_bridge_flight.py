@@ -1,0 +1,177 @@
+"""Whole processes: mock autopilots and nf-bridge daemons over real UDP, judged from the
+GLOBAL_POSITION_INT the mock streams to its GCS port. Simulation at --speed 10."""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from bridge_fleet import Fleet, LinkProxy, free_udp_port, wait_for
+
+pytestmark = pytest.mark.slow
+
+MAV_CMD_DO_SET_MODE = 176
+
+
+@pytest.fixture
+def fleet_factory(tmp_path: Path) -> Iterator[list[Fleet]]:
+    fleets: list[Fleet] = []
+    yield fleets
+    for f in fleets:
+        f.close()
+
+
+def make(fleets: list[Fleet], tmp: Path, n: int, personality: str = "px4") -> Fleet:
+    f = Fleet(n, personality, speed=10.0, tmp=tmp)
+    fleets.append(f)
+    return f
+
+
+def in_control(f: Fleet, sysid: int, personality: str) -> bool:
+    mode = f.gcs.mode(sysid, personality) if f.gcs else None
+    latest = f.gcs.latest([sysid]) if f.gcs else None
+    ours = "OFFBOARD" if personality == "px4" else "GUIDED"
+    return mode == ours and latest is not None and latest[sysid].rel_alt_m > 8.0
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_team_of_five_converges(
+    fleet_factory: list[Fleet], tmp_path: Path, personality: str
+) -> None:
+    f = make(fleet_factory, tmp_path, 5, personality)
+    f.start()
+    ids = [1, 2, 3, 4, 5]
+    m = wait_for(lambda: f.converged(ids), 90, "convergence", poll_s=0.2)
+    assert m["eta_d"] >= 0.999 and m["radial_error"] <= 0.01 and m["spacing_error_deg"] <= 1.0
+    assert f.min_distance_over_run_m(ids) > f.mission.collision_radius_m  # type: ignore[union-attr]
+    for i in range(5):
+        t0 = time.monotonic()
+        assert f.stop(f"bridge{i}", signal.SIGINT) == 0, f.log(f"bridge{i}")[-2000:]
+        assert time.monotonic() - t0 < 2.0
+    hold = "AUTO.LOITER" if personality == "px4" else "LOITER"
+    wait_for(lambda: all(f.gcs.mode(s, personality) == hold for s in ids), 5, "hold mode")  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize(
+    ("personality", "sig", "action", "mode"),
+    [("px4", signal.SIGINT, "hold", "AUTO.LOITER"), ("ardupilot", signal.SIGTERM, "land", "LAND")],
+)
+def test_signal_runs_end_action_and_exits_0_within_2_s(
+    fleet_factory: list[Fleet], tmp_path: Path, personality: str, sig: int, action: str, mode: str
+) -> None:
+    f = make(fleet_factory, tmp_path, 1, personality)
+    f.start_mock()
+    f.start_bridge(0, "--end-action", action)
+    wait_for(lambda: in_control(f, 1, personality), 40, "control")
+    t0 = time.monotonic()
+    code = f.stop("bridge0", sig)
+    elapsed = time.monotonic() - t0
+    assert code == 0 and elapsed < 2.0, (code, elapsed)
+    wait_for(lambda: f.gcs.mode(1, personality) == mode, 3, f"mode {mode}")  # type: ignore[union-attr]
+    assert f"end action {action}" in f.log("bridge0")
+
+
+def proxied(
+    fleets: list[Fleet], tmp: Path, personality: str, *extra: str
+) -> tuple[Fleet, LinkProxy]:
+    f = make(fleets, tmp, 1, personality)
+    bridge_port = free_udp_port()
+    proxy = LinkProxy(f.base_port, bridge_port, f.base_port + 40)
+    f.start_mock()
+    f.start_bridge(0, *extra, connect_port=bridge_port)
+    return f, proxy
+
+
+def test_pilot_takeover_stops_commanding_and_never_switches_back(
+    fleet_factory: list[Fleet], tmp_path: Path
+) -> None:
+    f, proxy = proxied(fleet_factory, tmp_path, "px4")
+    try:
+        wait_for(lambda: in_control(f, 1, "px4"), 40, "control")
+        assert f.gcs is not None
+        f.gcs.send_command(f.base_port + 40, 1, MAV_CMD_DO_SET_MODE, 1, 3, 0)  # POSCTL
+        wait_for(lambda: f.gcs.mode(1, "px4") == "POSCTL", 5, "POSCTL")
+        wait_for(lambda: "taken_over" in f.log("bridge0"), 5, "takeover event")
+        t_after = time.monotonic() + 0.3
+        time.sleep(1.5)  # 15 s simulated: long enough to see a switch back if there were one
+        assert proxy.setpoints_between(t_after, time.monotonic()) == []
+        assert f.gcs.mode(1, "px4") == "POSCTL"
+        assert f.alive("bridge0")
+        assert f.stop("bridge0", signal.SIGINT) == 0
+        assert f.gcs.mode(1, "px4") == "POSCTL"  # the end action does not override the pilot
+    finally:
+        proxy.close()
+
+
+@pytest.mark.parametrize("resume", [True, False])
+def test_link_loss_and_return(fleet_factory: list[Fleet], tmp_path: Path, resume: bool) -> None:
+    extra = ("--resume",) if resume else ()
+    f, proxy = proxied(fleet_factory, tmp_path, "px4", *extra)
+    try:
+        assert f.gcs is not None
+        wait_for(lambda: in_control(f, 1, "px4"), 40, "control")
+        proxy.drop_all = True
+        # The autopilot's own failsafe acts: offboard lost -> hold.
+        wait_for(lambda: f.gcs.mode(1, "px4") == "AUTO.LOITER", 5, "PX4 offboard-loss failsafe")
+        wait_for(lambda: "link_lost" in f.log("bridge0"), 5, "link-loss event")
+        proxy.drop_all = False
+        if resume:
+            wait_for(lambda: f.gcs.mode(1, "px4") == "OFFBOARD", 10, "resumed OFFBOARD")
+        else:
+            wait_for(lambda: "not resuming" in f.log("bridge0"), 5, "idle event")
+            time.sleep(1.0)
+            assert f.gcs.mode(1, "px4") == "AUTO.LOITER"
+        assert f.stop("bridge0", signal.SIGINT) == 0
+    finally:
+        proxy.close()
+
+
+def moving(setpoints: list[tuple[float, float, float]]) -> bool:
+    return any(abs(s[1]) + abs(s[2]) > 0.1 for s in setpoints)
+
+
+def test_stale_own_position_commands_zero_velocity(
+    fleet_factory: list[Fleet], tmp_path: Path
+) -> None:
+    f, proxy = proxied(fleet_factory, tmp_path, "px4")
+    try:
+        assert f.gcs is not None
+        wait_for(lambda: in_control(f, 1, "px4"), 40, "control")
+        wait_for(lambda: moving(proxy.setpoints[-3:]), 5, "moving")
+        proxy.drop_to_bridge = {33}  # GLOBAL_POSITION_INT
+        t0 = time.monotonic()
+        wait_for(lambda: "stale_position" in f.log("bridge0"), 5, "stale event")
+        time.sleep(0.5)
+        t1 = time.monotonic()
+        proxy.drop_to_bridge = set()
+        window = [s for s in proxy.setpoints_between(t0 + 0.25, t1)]
+        assert len(window) >= 5, "setpoints must keep flowing (offboard watchdog)"
+        assert all(s[1] == 0 and s[2] == 0 for s in window), window[:5]
+        assert f.gcs.mode(1, "px4") == "OFFBOARD"
+        wait_for(
+            lambda: moving(proxy.setpoints_between(t1 + 0.2, time.monotonic())),
+            5,
+            "guidance resumes",
+        )
+    finally:
+        proxy.close()
+
+
+def test_peers_appear_and_vanish_team_respaces(fleet_factory: list[Fleet], tmp_path: Path) -> None:
+    f = make(fleet_factory, tmp_path, 4, "px4")
+    f.start_mock()
+    for i in range(3):
+        f.start_bridge(i)
+    three = [1, 2, 3]
+    wait_for(lambda: f.converged(three), 60, "team of 3", poll_s=0.2)
+    f.start_bridge(3)  # a peer appears
+    four = [1, 2, 3, 4]
+    wait_for(lambda: f.converged(four), 60, "team of 4", poll_s=0.2)
+    assert "team of 4" in f.log("bridge0")
+    assert f.stop("bridge3", signal.SIGTERM) == 0  # a peer vanishes (its vehicle holds)
+    # The remaining three notice after the peer timeout and re-space to N - 1.
+    wait_for(lambda: "peer 4 left: team of 3" in f.log("bridge0"), 10, "peer timeout")
+    wait_for(lambda: f.converged(three), 60, "team of 3 again", poll_s=0.2)
