@@ -10,6 +10,7 @@ result. A missing ACK after every attempt is ``CommandError`` with ``result=None
 
 from __future__ import annotations
 
+import asyncio
 import logging
 from collections.abc import Callable
 from typing import Any
@@ -75,34 +76,32 @@ class CommandSender:
         def is_ours(ack: Any) -> bool:
             return int(ack.command) == command and ack.get_srcSystem() == self.target_system
 
+        loop = asyncio.get_running_loop()
         result: int | None = None
         used = 0
-        for confirmation in range(tries):
-            used = confirmation + 1
-            msg = self._mav.command_long_encode(
-                self.target_system, self.target_component, command, confirmation, *p
-            )
-
-            def transmit(m: Any = msg) -> None:
-                self._send(m)
-
-            try:
-                ack = await self._dispatcher.expect("COMMAND_ACK", is_ours, timeout, send=transmit)
-            except TimeoutError:
-                log.debug("%s: no ACK (attempt %d/%d)", label or command, used, tries)
-                continue
-            result = int(ack.result)
-            if result == MAV_RESULT_IN_PROGRESS:
-                try:
-                    ack = await self._dispatcher.expect(
-                        "COMMAND_ACK",
-                        lambda a: is_ours(a) and int(a.result) != MAV_RESULT_IN_PROGRESS,
-                        self.in_progress_timeout_s,
+        with self._dispatcher.subscribe("COMMAND_ACK", is_ours) as acks:
+            for confirmation in range(tries):
+                used = confirmation + 1
+                self._send(
+                    self._mav.command_long_encode(
+                        self.target_system, self.target_component, command, confirmation, *p
                     )
+                )
+                deadline = loop.time() + timeout
+                while (remaining := deadline - loop.time()) > 0:
+                    try:
+                        ack = await asyncio.wait_for(acks.get(), remaining)
+                    except TimeoutError:
+                        break
                     result = int(ack.result)
-                except TimeoutError:
-                    result = None
-            break
+                    if result != MAV_RESULT_IN_PROGRESS:
+                        break
+                    deadline = loop.time() + self.in_progress_timeout_s
+                if result is not None and result != MAV_RESULT_IN_PROGRESS:
+                    break
+                log.debug("%s: no final ACK (attempt %d/%d)", label or command, used, tries)
+            if result == MAV_RESULT_IN_PROGRESS:
+                result = None
         if check and result != MAV_RESULT_ACCEPTED:
             raise CommandError(command, result, used, label)
         return result

@@ -9,8 +9,9 @@ whether it got the message, timed out or was cancelled.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 log = logging.getLogger(__name__)
@@ -22,6 +23,7 @@ class Dispatcher:
     def __init__(self, label: str = "") -> None:
         self._handlers: dict[str, list[Handler]] = {}
         self._waiters: list[tuple[str, Callable[[Any], bool], asyncio.Future[Any]]] = []
+        self._queues: list[tuple[str, Callable[[Any], bool], asyncio.Queue[Any]]] = []
         self._unknown: set[str] = set()
         self._label = label
 
@@ -33,6 +35,9 @@ class Dispatcher:
         for w_type, match, fut in list(self._waiters):
             if w_type == kind and not fut.done() and match(msg):
                 fut.set_result(msg)
+        for q_type, match, queue in self._queues:
+            if q_type == kind and match(msg):
+                queue.put_nowait(msg)
         handlers = self._handlers.get(kind)
         if handlers is None:
             if kind not in self._unknown:
@@ -65,3 +70,19 @@ class Dispatcher:
             self._waiters.remove(entry)
             if not fut.done():
                 fut.cancel()
+
+    @contextlib.contextmanager
+    def subscribe(
+        self, msg_type: str, match: Callable[[Any], bool]
+    ) -> Iterator[asyncio.Queue[Any]]:
+        """Every matching message, queued, for as long as the ``with`` block lasts.
+
+        Unlike repeated ``expect`` calls this misses nothing that arrives between awaits.
+        """
+        queue: asyncio.Queue[Any] = asyncio.Queue()
+        entry = (msg_type, match, queue)
+        self._queues.append(entry)
+        try:
+            yield queue
+        finally:
+            self._queues.remove(entry)

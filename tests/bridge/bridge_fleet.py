@@ -205,19 +205,27 @@ class Fleet:
             argv, stdout=self._out("mock"), stderr=subprocess.STDOUT
         )
 
+    #: None: unicast to every bridge's --peer-listen; else this loopback broadcast port
+    broadcast_port: int | None = None
+
     def bridge_argv(self, i: int, *extra: str, connect_port: int | None = None) -> list[str]:
         m = self.mission
         assert m is not None
         peers: list[str] = []
-        for p in self.peer_ports[: self.n]:
-            peers += ["--peer", f"127.0.0.1:{p}"]
+        if self.broadcast_port is None:
+            for p in self.peer_ports[: self.n]:
+                peers += ["--peer", f"127.0.0.1:{p}"]
+            peers += ["--peer-listen", f"127.0.0.1:{self.peer_ports[i]}"]
+        else:
+            peers += ["--peer-broadcast", str(self.broadcast_port),
+                      "--peer-broadcast-addr", "127.255.255.255"]  # fmt: skip
         return [
             str(BIN / "nf-bridge"),
             "--connect", f"udpin:127.0.0.1:{connect_port or self.base_port + i}",
             "--target", f"{m.target_lat_deg},{m.target_lon_deg}",
             "--radius", str(m.radius_m), "--altitude", str(m.altitude_m),
             "--collision-radius", str(m.collision_radius_m), "--max-speed", str(m.max_speed_m_s),
-            "--peer-listen", f"127.0.0.1:{self.peer_ports[i]}", *peers,
+            *peers,
             "--time-scale", str(self.speed), "--position-rate", "5",
             "--position-timeout", "1.5", "--link-timeout", "10", "--vehicle", str(i), "-v",
             *extra,

@@ -4,12 +4,15 @@ GLOBAL_POSITION_INT the mock streams to its GCS port. Simulation at --speed 10."
 from __future__ import annotations
 
 import signal
+import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from bridge_fleet import Fleet, LinkProxy, free_udp_port, wait_for
+from bridge_fleet import BIN, Fleet, LinkProxy, free_udp_port, wait_for
+
+from bridge.flightlog.reader import read_log
 
 pytestmark = pytest.mark.slow
 
@@ -64,14 +67,46 @@ def test_signal_runs_end_action_and_exits_0_within_2_s(
 ) -> None:
     f = make(fleet_factory, tmp_path, 1, personality)
     f.start_mock()
-    f.start_bridge(0, "--end-action", action)
+    mcap = tmp_path / "v0.mcap"
+    f.start_bridge(0, "--end-action", action, "--log", str(mcap))
     wait_for(lambda: in_control(f, 1, personality), 40, "control")
+    time.sleep(0.3)  # a few guidance steps into the log
     t0 = time.monotonic()
     code = f.stop("bridge0", sig)
     elapsed = time.monotonic() - t0
     assert code == 0 and elapsed < 2.0, (code, elapsed)
     wait_for(lambda: f.gcs.mode(1, personality) == mode, 3, f"mode {mode}")  # type: ignore[union-attr]
     assert f"end action {action}" in f.log("bridge0")
+    # The flight log was finalized on the signal and holds what a rerun needs.
+    flog = read_log(mcap)
+    assert not flog.truncated
+    counts = flog.counts()
+    for topic in ("/vehicle/1/state", "/vehicle/1/setpoint", "/vehicle/1/guidance",
+                  "/vehicle/1/mavlink", "/target/state", "/events"):  # fmt: skip
+        assert counts.get(topic, 0) > 0, (topic, counts)
+    step = flog.topic("/vehicle/1/guidance")[-1].data
+    assert len(step["own_ne_m"]) == 2 and step["neighbours_ne_m"] == [] and step["n_team"] == 1
+    texts = [m.data["message"] for m in flog.topic("/events")]
+    assert any("end action" in t for t in texts) and flog.mission["radius_m"] == 30.0
+
+
+def test_no_autopilot_fails_with_clear_message(tmp_path: Path) -> None:
+    port = free_udp_port()
+    argv = [str(BIN / "nf-bridge"), "--connect", f"udpin:127.0.0.1:{port}",
+            "--target", "47.39,8.54", "--heartbeat-wait", "1"]  # fmt: skip
+    t0 = time.monotonic()
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 1
+    assert "no autopilot HEARTBEAT within 1 s" in proc.stderr
+    assert time.monotonic() - t0 < 10
+
+
+def test_broadcast_peers_team_of_three(fleet_factory: list[Fleet], tmp_path: Path) -> None:
+    f = make(fleet_factory, tmp_path, 3, "px4")
+    f.broadcast_port = free_udp_port()
+    f.start()
+    wait_for(lambda: f.converged([1, 2, 3]), 60, "team of 3 over broadcast", poll_s=0.2)
+    assert "team of 3" in f.log("bridge0")
 
 
 def proxied(
