@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -110,10 +109,6 @@ GRID_S = 0.01
 EPS_S = 1e-6
 #: Position-hold gain (1/s) of the hold/position controllers.
 HOLD_GAIN_1_S = 1.0
-#: A setpoint stream counts as flowing when >= 2 arrived in the last second and the
-#: newest is at most 0.5 s old (PX4 needs >= 2 Hz).
-STREAM_WINDOW_S = 1.0
-STREAM_MAX_AGE_S = 0.5
 #: Horizontal RTL speed (m/s) and arrival radius (m).
 RTL_SPEED_M_S = 5.0
 RTL_ARRIVED_M = 0.5
@@ -204,7 +199,6 @@ class Vehicle:
         self.setpoint: Setpoint | None = None
         self.hold = _Hold()
         self.counters = _Counters()
-        self._setpoint_times: deque[float] = deque(maxlen=64)
         self._armed_s = 0.0
         self._touchdown_s: float | None = None
         self._took_off = False
@@ -267,9 +261,16 @@ class Vehicle:
         return now_s - self.boot_s >= self.ekf_init_s - EPS_S
 
     def stream_flowing(self, now_s: float) -> bool:
-        """True if offboard setpoints arrive at >= 2 Hz (see STREAM_* constants)."""
-        recent = [t for t in self._setpoint_times if now_s - t <= STREAM_WINDOW_S]
-        return len(recent) >= 2 and now_s - recent[-1] <= STREAM_MAX_AGE_S
+        """True while offboard control counts as available.
+
+        As PX4's commander does it (HealthAndArmingChecks/checks/offboardCheck.cpp): the
+        newest accepted setpoint is younger than COM_OF_LOSS_T. A client streaming at the
+        documented >= 2 Hz therefore always qualifies; one that stopped does not.
+        """
+        sp = self.setpoint
+        if sp is None:
+            return False
+        return now_s - sp.received_s < self.params["COM_OF_LOSS_T"] + EPS_S
 
     # ------------------------------------------------------------------ time advance
     def _advance(self, now_s: float) -> None:
@@ -724,7 +725,6 @@ class Vehicle:
             received_s=now_s,
         )
         self._guided_zeroed = False
-        self._setpoint_times.append(now_s)
         self.counters.setpoints += 1
         self._warned.clear()
 

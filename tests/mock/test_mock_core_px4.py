@@ -58,9 +58,10 @@ def test_offboard_on_ground_accepted_but_arming_needs_stream() -> None:
     assert sim.heartbeat_mode() == "OFFBOARD"
     assert sim.command(ARM, 1).result == TEMPORARILY_REJECTED
     assert not sim.vehicle.armed
-    sim.velocity(0, 0, 0)  # one setpoint is not a stream
+    sim.velocity(0, 0, 0)
+    sim.run(sim.t + 1.05)  # the setpoint is now older than COM_OF_LOSS_T: no stream
     assert sim.command(ARM, 1).result == TEMPORARILY_REJECTED
-    sim.run(sim.t + 1.0, stream=(0.0, 0.0, 0.0), stream_hz=4.0)
+    sim.run(sim.t + 1.0, stream=(0.0, 0.0, 0.0), stream_hz=2.0)
     assert sim.command(ARM, 1).result == ACCEPTED
     assert sim.vehicle.armed
 
