@@ -61,6 +61,7 @@ def plot_analysis(a: FlightAnalysis, path: str | Path, title: str = "") -> Path:
         ax_spd.plot(t, a.speed_m_s[:, j], lw=0.8, label=str(sysid))
     ax_spd.axhline(a.cfg.max_speed_m_s, color="k", ls=":", lw=0.8)
     ax_spd.set_title("horizontal speed [m/s]")
+    ax_spd.legend(fontsize=7, title="sysid", title_fontsize=7, ncol=2)
     for ax in (ax_eta, ax_rad, ax_min, ax_spd):
         ax.set_xlabel("time since mission start [s]")
         ax.grid(True, alpha=0.3)

@@ -20,7 +20,8 @@ Times: every method takes ``sim_time_s``, simulation seconds since mission start
 log_time = ``start_unix_ns`` + round(sim_time_s * 1e9). All writers of one flight must be
 given the same ``start_unix_ns`` so that per-vehicle files merge onto one time line.
 A time earlier than the channel's previous one is clamped to it (log times stay monotonic
-per channel) and a warning is logged once per topic.
+per channel), counted in ``clamped[topic]``, and a step back of more than 50 ms is logged
+as a warning once per topic.
 
 Topics written (schemas in :mod:`bridge.flightlog.schemas`):
 
@@ -72,6 +73,7 @@ TARGET_FIX_TOPIC = "/target/fix"
 TARGET_SCENE_TOPIC = "/target/scene"
 SCENE_FRAME = "mission_enu"
 _CIRCLE_POINTS = 72
+_CLAMP_WARN_NS = 50_000_000
 
 
 def vehicle_topic(sysid: int, kind: str) -> str:
@@ -192,6 +194,7 @@ class FlightLogWriter:
         self._last_ns: dict[str, int] = {}
         self._warned_clamp: set[str] = set()
         self.counts: dict[str, int] = {}
+        self.clamped: dict[str, int] = {}
         self._pending_bytes = 0
         self._pending_start_ns: int | None = None
         self._last_scene: tuple[float, float, float] | None = None
@@ -266,9 +269,12 @@ class FlightLogWriter:
         channel_id = self._channel(topic, schema)
         last = self._last_ns.get(topic)
         if last is not None and t_ns < last:
-            if topic not in self._warned_clamp:
+            back_ns = last - t_ns
+            self.clamped[topic] = self.clamped.get(topic, 0) + 1
+            if back_ns > _CLAMP_WARN_NS and topic not in self._warned_clamp:
+                # small steps back are clock-estimate jitter; a large one is worth a look
                 self._warned_clamp.add(topic)
-                log.warning("flight log %s: time went back %d ns; clamped", topic, last - t_ns)
+                log.warning("flight log %s: time went back %.3f s; clamped", topic, back_ns / 1e9)
             t_ns = last
         self._last_ns[topic] = t_ns
         try:

@@ -130,6 +130,7 @@ def test_time_going_back_is_clamped_per_channel() -> None:
     with FlightLogWriter(buf, MISSION, START_NS) as log:
         log.target(1.0, 0.0, 0.0, 50.0)
         log.target(0.5, 0.0, 0.0, 50.0)
+    assert log.clamped == {"/target/state": 1}
     buf.seek(0)
     times = [m.log_time for _, _, m in make_reader(buf).iter_messages(topics=["/target/state"])]
     assert times == [START_NS + 1_000_000_000] * 2
