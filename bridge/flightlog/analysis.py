@@ -111,13 +111,10 @@ def target_track(messages: Iterable[LogMessage], start_unix_ns: int) -> tuple[Ar
     for m in messages:
         if m.topic != "/target/state":
             continue
+        d = m.data
         try:
             rows.append(
-                (
-                    (m.log_time_ns - start_unix_ns) / 1e9,
-                    float(m.data["north_m"]),
-                    float(m.data["east_m"]),
-                )
+                ((m.log_time_ns - start_unix_ns) / 1e9, float(d["north_m"]), float(d["east_m"]))
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise bad_message(m, exc) from exc

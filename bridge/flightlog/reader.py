@@ -13,7 +13,7 @@ import io
 import json
 import struct
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -29,33 +29,32 @@ from bridge.flightlog.errors import LogFormatError
 from bridge.flightlog.metadata import MISSION, decode_mission
 
 
-@dataclass(eq=False)
+@dataclass(frozen=True, slots=True)
 class LogMessage:
-    """One message: topic, schema name, log time (Unix ns), encoding and raw bytes."""
+    """One message: topic, schema name, log time (Unix ns), encoding and raw bytes.
+
+    ``data`` decodes the JSON on every access (not cached: a flight holds ~10^5 messages
+    and keeping every decoded dict would triple the memory); bind it once per message.
+    """
 
     topic: str
     schema_name: str
     log_time_ns: int
     raw: bytes
     encoding: str = "json"
-    _data: dict[str, Any] | None = field(default=None, repr=False)
 
     @property
     def data(self) -> dict[str, Any]:
-        """The decoded JSON object (decoded once, on first use)."""
-        if self._data is None:
-            if self.encoding != "json":
-                raise LogFormatError(
-                    f"{self.topic}: message encoding {self.encoding!r} is not json"
-                )
-            try:
-                value = json.loads(self.raw)
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                raise LogFormatError(f"{self.topic}: message is not JSON: {exc}") from exc
-            if not isinstance(value, dict):
-                raise LogFormatError(f"{self.topic}: message is not a JSON object")
-            self._data = value
-        return self._data
+        """The decoded JSON object."""
+        if self.encoding != "json":
+            raise LogFormatError(f"{self.topic}: message encoding {self.encoding!r} is not json")
+        try:
+            value = json.loads(self.raw)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise LogFormatError(f"{self.topic}: message is not JSON: {exc}") from exc
+        if not isinstance(value, dict):
+            raise LogFormatError(f"{self.topic}: message is not a JSON object")
+        return value
 
 
 @dataclass(frozen=True)
