@@ -148,3 +148,25 @@ def test_every_compression_reads_back_with_both_readers(compression: str) -> Non
     lib = [json.loads(m.data)["north_m"] for _, _, m in make_reader(buf).iter_messages()]
     ours = [m.data["north_m"] for m in read_log(buf.getvalue()).messages]
     assert lib == ours == [float(k) for k in range(30)]
+
+
+def test_every_message_validates_against_its_json_schema() -> None:
+    """What a JSON-Schema consumer such as Foxglove checks: each message matches the schema
+    stored for its channel (required fields, types, enums, vector lengths)."""
+    jsonschema = pytest.importorskip("jsonschema")
+    full = io.BytesIO()
+    _flight(full)
+    lone = io.BytesIO()  # a lone vehicle: d_N is infinite and must still validate (null)
+    with FlightLogWriter(lone, MISSION, START_NS) as log:
+        step = _Step()
+        step.spacing_chord_m = float("inf")
+        log.guidance(1, 0.0, own_ne_m=(0, 0), neighbours_ne_m=[], target_ne_m=(1, 1), step=step)
+    checked: dict[str, int] = {}
+    for data in (full.getvalue(), lone.getvalue()):
+        for schema, _channel, msg in make_reader(io.BytesIO(data)).iter_messages():
+            assert schema is not None
+            validator = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validator.validate(json.loads(msg.data))
+            checked[schema.name] = checked.get(schema.name, 0) + 1
+    assert set(checked) == {s.name for s in sch.ALL}
+    assert checked["nf.GuidanceStep"] == 81
