@@ -406,6 +406,8 @@ class Daemon:
     # -- safety -----------------------------------------------------------------------------
     def _evaluate_safety(self, now: float) -> Verdict:
         ap = self.machine.autopilot
+        if ap is None and self.safety.verdict is Verdict.OK:
+            return Verdict.OK  # nothing to guard before the autopilot is known
         before = len(self.safety.events)
         v = self.safety.evaluate(
             now,

@@ -121,9 +121,12 @@ class SafetyMonitor:
 
     def _why(self, now_s: float, x: SafetyInputs, v: Verdict) -> str:
         if v is Verdict.TAKEN_OVER:
+            hint = ""
+            if x.mode == x.failsafe_mode:
+                hint = " (the firmware's failsafe mode: did our setpoints stop reaching it?)"
             return (
                 f"HEARTBEAT shows mode {x.mode} armed={x.armed}, we set {x.our_mode}: "
-                "someone else has the vehicle; not commanding any more"
+                f"someone else has the vehicle{hint}; not commanding any more"
             )
         if v is Verdict.LINK_LOST:
             age = now_s - (x.heartbeat_at_s or now_s)

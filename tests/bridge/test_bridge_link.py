@@ -1,0 +1,78 @@
+"""Transports over real sockets on 127.0.0.1: udpin replies to the sender; tcp reconnects."""
+
+from __future__ import annotations
+
+import asyncio
+
+from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.link import TcpLink, UdpLink, parse_url
+
+
+def heartbeat(codec: MavlinkCodec) -> bytes:
+    return codec.encode(codec.mav.heartbeat_encode(2, 12, 0, 0, 4))
+
+
+def test_udpin_answers_whoever_spoke_last() -> None:
+    async def go() -> None:
+        got: list[bytes] = []
+        link = UdpLink(parse_url("udpin:127.0.0.1:0"), lambda d, _a: got.append(d))
+        await link.start()
+        assert not link.send(b"x")  # nobody has spoken yet
+        loop = asyncio.get_running_loop()
+        replies: asyncio.Queue[bytes] = asyncio.Queue()
+
+        class Peer(asyncio.DatagramProtocol):
+            def datagram_received(self, data: bytes, addr: object) -> None:
+                replies.put_nowait(data)
+
+        t, _ = await loop.create_datagram_endpoint(Peer, local_addr=("127.0.0.1", 0))
+        t.sendto(heartbeat(MavlinkCodec(1, 1)), ("127.0.0.1", link.local_port))
+        while not got:
+            await asyncio.sleep(0.01)
+        assert link.send(b"reply")
+        assert await asyncio.wait_for(replies.get(), 2) == b"reply"
+        t.close()
+        await link.close()
+
+    asyncio.run(go())
+
+
+def test_tcp_reconnects_after_the_server_drops_it() -> None:
+    async def go() -> None:
+        connections = 0
+        codec = MavlinkCodec(1, 1, datagram=False)
+
+        async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+            nonlocal connections
+            connections += 1
+            data = heartbeat(codec)
+            writer.write(data[:5])  # a frame split across reads
+            await writer.drain()
+            await asyncio.sleep(0.05)
+            writer.write(data[5:])
+            await writer.drain()
+            if connections == 1:
+                writer.close()  # drop the first client
+                return
+            await reader.read(100)
+
+        server = await asyncio.start_server(serve, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        rx = MavlinkCodec(255, 0, datagram=False)
+        msgs: list[str] = []
+        link = TcpLink(
+            parse_url(f"tcp:127.0.0.1:{port}"),
+            lambda d, _a: msgs.extend(m.get_type() for m in rx.parse_buffer(d)),
+            reconnect_s=0.05,
+        )
+        await link.start()
+        for _ in range(200):
+            if connections >= 2 and len(msgs) >= 2:
+                break
+            await asyncio.sleep(0.02)
+        assert connections >= 2 and msgs[:2] == ["HEARTBEAT", "HEARTBEAT"]
+        await link.close()
+        server.close()
+        await server.wait_closed()
+
+    asyncio.run(go())
