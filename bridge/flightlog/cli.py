@@ -50,6 +50,10 @@ def _positive_or_zero(text: str) -> float:
     return v
 
 
+def _file(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path, help="MCAP flight log (a cut-short file reads too)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
@@ -57,12 +61,14 @@ def build_parser() -> argparse.ArgumentParser:
         "`nf-bridge --log`, `nf-sitl fly` merges them into one flight file under logs/. "
         "Times are seconds since mission start.",
         epilog="Examples: nf-log info logs/flight.mcap | nf-log analyze logs/flight.mcap "
-        "--plot fig.png | nf-log replay logs/flight.mcap --to udpout:127.0.0.1:14550",
+        "--plot fig.png | nf-log replay logs/flight.mcap --to udpout:127.0.0.1:14550. "
+        "Exit status: 0 ok; 1 error (one line on stderr) or rerun difference above --tol; "
+        "2 bad usage. Format and topics: docs/flight_logs.md.",
     )
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     s = sub.add_parser("info", help="topics, message counts, duration, mission")
-    s.add_argument("file", type=Path, help="MCAP flight log")
+    _file(s)
     s.add_argument("--json", action="store_true", help="print one JSON object")
 
     s = sub.add_parser(
@@ -72,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         "info_ratio, radial_error, spacing_error_deg, min_distance_m, collisions, t_conv_s, "
         "t_lb_s, success (guidance.md Section 5) with the config in the mission metadata.",
     )
-    s.add_argument("file", type=Path)
+    _file(s)
     s.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     s.add_argument("--plot", type=Path, metavar="PNG", help="write the flight figure here")
     s.add_argument("--dt", type=float, metavar="S", help="resampling step (default: median)")
@@ -92,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
         "divided by --rate. URL: udpout:HOST:PORT sends there; udpin:HOST:PORT waits for a "
         "ground station's first datagram and answers it.",
     )
-    s.add_argument("file", type=Path)
+    _file(s)
     s.add_argument("--to", required=True, metavar="URL", help="e.g. udpout:127.0.0.1:14550")
     s.add_argument(
         "--rate", type=_positive_or_zero, default=1.0, help="speed factor (0 = no pacing)"
@@ -106,13 +112,22 @@ def build_parser() -> argparse.ArgumentParser:
         "bridge.guidance.nf_step; report max/mean difference of the velocity commands. "
         "Exit 1 if the max difference exceeds --tol.",
     )
-    s.add_argument("file", type=Path)
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--tol", type=float, default=1e-9, help="m/s (default 1e-9)")
-    s.add_argument("--set", type=_kv, action="append", default=[], metavar="KEY=VALUE")
+    _file(s)
+    s.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    s.add_argument(
+        "--tol", type=float, default=1e-9, metavar="M_S", help="allowed max |dv| (default 1e-9)"
+    )
+    s.add_argument(
+        "--set",
+        type=_kv,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value (e.g. kappa=0) to see its effect",
+    )
 
     s = sub.add_parser("export", help="one CSV per topic")
-    s.add_argument("file", type=Path)
+    _file(s)
     s.add_argument("--csv", required=True, type=Path, metavar="DIR", help="output directory")
 
     s = sub.add_parser(
@@ -124,7 +139,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file", type=Path, metavar="FILE.tlog")
     s.add_argument("--out", type=Path, metavar="FILE.mcap", help="default: FILE.mcap")
     s.add_argument("--origin", type=_origin, metavar="LAT,LON,ALT")
-    s.add_argument("--set", type=_kv, action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument(
+        "--set",
+        type=_kv,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="add a mission value (e.g. radius_m=50) so the result can be analysed",
+    )
 
     s = sub.add_parser("merge", help="merge per-vehicle logs into one flight file")
     s.add_argument("inputs", type=Path, nargs="+", metavar="IN.mcap")
