@@ -19,6 +19,7 @@ from mcap.reader import NonSeekingReader, make_reader
 
 from bridge.flightlog import FlightLogWriter, TopicTypeError
 from bridge.flightlog import schemas as sch
+from bridge.flightlog.cli import main
 from bridge.flightlog.errors import LogFormatError
 from bridge.flightlog.merge import merge
 from bridge.flightlog.reader import read_log
@@ -60,7 +61,9 @@ def _count_readable(path: Path) -> int:
         return 0
 
 
-def test_sigkill_mid_write_is_readable_up_to_last_chunk(writer_child) -> None:
+def test_sigkill_mid_write_is_readable_up_to_last_chunk(
+    writer_child: tuple[subprocess.Popen[bytes], Path], capsys: pytest.CaptureFixture[str]
+) -> None:
     proc, path = writer_child
     deadline = time.monotonic() + 30.0
     while _count_readable(path) < 2000:
@@ -94,7 +97,12 @@ def test_sigkill_mid_write_is_readable_up_to_last_chunk(writer_child) -> None:
     assert times == sorted(times)
     assert times[-1] - times[0] == pytest.approx((len(north) - 1) * DT_S * 1e9, abs=1)
 
-    # 3. the seeking reader refuses (no summary) - which is why read_log exists
+    # 3. nf-log says so, and analyses what is there
+    assert main(["info", str(path), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["truncated"] is True and info["messages"] == len(north)
+
+    # 4. the seeking reader refuses (no summary) - which is why read_log exists
     with open(path, "rb") as fh, pytest.raises(McapError):
         make_reader(fh).get_summary()
 
