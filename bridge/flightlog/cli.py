@@ -168,6 +168,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     info = {
         "file": str(args.file),
         "truncated": log.truncated,
+        "stop_reason": log.stop_reason,
         "start_utc": dt.datetime.fromtimestamp(start / 1e9, dt.UTC).isoformat(),
         "duration_s": duration,
         "messages": len(log.messages),
@@ -179,7 +180,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info))
         return 0
-    print(f"file       {args.file}{'  (TRUNCATED: no footer)' if log.truncated else ''}")
+    cut = f"  (TRUNCATED: {log.stop_reason})" if log.truncated else ""
+    print(f"file       {args.file}{cut}")
     print(f"start      {info['start_utc']}")
     print(f"duration   {duration:.3f} s")
     print(f"messages   {len(log.messages)}")

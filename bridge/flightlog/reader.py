@@ -20,7 +20,7 @@ from typing import IO, Any
 import lz4.frame
 import zstandard
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, InvalidMagic
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -69,13 +69,15 @@ class ChannelInfo:
 
 @dataclass
 class FlightLog:
-    """A whole log in memory. ``truncated``: the file ended before its footer."""
+    """A whole log in memory. ``truncated``: reading stopped before the footer, for the
+    reason in ``stop_reason`` (a killed writer leaves "file ends before its footer")."""
 
     messages: list[LogMessage]
     channels: dict[str, ChannelInfo]
     metadata: list[tuple[str, dict[str, str]]]
     truncated: bool = False
     profile: str = ""
+    stop_reason: str = ""
 
     @property
     def mission(self) -> dict[str, Any]:
@@ -185,6 +187,7 @@ def _read(stream: IO[bytes], name: str) -> FlightLog:
     messages: list[LogMessage] = []
     metadata: list[tuple[str, dict[str, str]]] = []
     truncated = True
+    stop_reason = ""
     profile = ""
     records = _records(stream)
     started = False
@@ -225,21 +228,27 @@ def _read(stream: IO[bytes], name: str) -> FlightLog:
                 metadata.append((record.name, dict(record.metadata)))
             elif isinstance(record, Footer):
                 truncated = False
+                break
             elif hasattr(record, "profile"):
                 profile = str(record.profile)
-    except (McapError, struct.error, EOFError, ValueError) as exc:
-        # A partial last record (or a chunk that fails to decompress) ends the readable
-        # part; the invalid-magic case means it was never an MCAP file.
-        if not started or "magic" in str(exc):
+    except Exception as exc:
+        # A partial last record ends the readable part (EndOfFile); so does a corrupt
+        # record (struct/zstd/lz4 errors, a message on an unknown channel). Failing before
+        # the first record means it was never an MCAP file.
+        if not started or isinstance(exc, InvalidMagic):
             raise LogFormatError(f"{name}: not an MCAP file ({exc})") from exc
         truncated = True
-    except Exception as exc:  # zstd/lz4 raise their own types on a torn chunk
-        if not started:
-            raise LogFormatError(f"{name}: not an MCAP file ({exc})") from exc
-        truncated = True
+        stop_reason = "file ends before its footer" if isinstance(exc, EndOfFile) else repr(exc)
     messages.sort(key=lambda m: m.log_time_ns)
+    if truncated and not stop_reason:
+        stop_reason = "no footer"
     return FlightLog(
-        messages=messages, channels=infos, metadata=metadata, truncated=truncated, profile=profile
+        messages=messages,
+        channels=infos,
+        metadata=metadata,
+        truncated=truncated,
+        profile=profile,
+        stop_reason=stop_reason,
     )
 
 

@@ -90,7 +90,7 @@ def test_sigkill_mid_write_is_readable_up_to_last_chunk(
 
     # 2. our tolerant reader agrees and flags the file
     log = read_log(path)
-    assert log.truncated
+    assert log.truncated and log.stop_reason == "file ends before its footer"
     assert [m.data["north_m"] for m in log.messages] == north
     assert log.mission["radius_m"] == 50.0
     times = [m.log_time_ns for m in log.messages]
