@@ -463,19 +463,19 @@ class Daemon:
                 self.machine.events.clear()
                 if self.armed and self.machine.phase in (Phase.CLIMB, Phase.CONTROL):
                     self.armed_by_us = True
-                if self.machine.phase is Phase.FAILED and self._fatal is None:
-                    self._fatal = Outcome.STARTUP_FAILED
-                    self._wake.set()
                 if (
-                    self.machine.phase is Phase.PRESTREAM
+                    self.machine.phase in (Phase.PRESTREAM, Phase.WAIT_EKF)
                     and self.own_ne_m is not None
                     and np.hypot(*(self.own_ne_m - self.target_ne_m)) > self.cfg.geofence_radius_m
                 ):
-                    self.machine.failure = (
+                    self.machine.abort(
+                        now,
                         f"vehicle is outside the {self.cfg.geofence_radius_m:g} m geofence "
-                        "around the target before take-off"
+                        "around the target before take-off",
                     )
-                    self.machine.phase = Phase.FAILED
+                if self.machine.phase is Phase.FAILED and self._fatal is None:
+                    self._fatal = Outcome.STARTUP_FAILED
+                    self._wake.set()
             if now - self.last_sent_at_s >= resend_s and self.commanding:
                 kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
                 sp: tuple[NDArray[np.float64], float] | None = None

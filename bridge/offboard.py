@@ -175,6 +175,11 @@ class StartupMachine:
                 self._prestream_first_s = now_s
             self._prestream_times.append(now_s)
 
+    def abort(self, now_s: float, why: str) -> None:
+        """Give up (a pre-flight check of the daemon failed)."""
+        if not self.done:
+            self._fail(now_s, why)
+
     # -- outputs -------------------------------------------------------------------------
     @property
     def is_px4(self) -> bool:

@@ -101,6 +101,15 @@ def test_no_autopilot_fails_with_clear_message(tmp_path: Path) -> None:
     assert time.monotonic() - t0 < 10
 
 
+def test_outside_geofence_does_not_take_off(fleet_factory: list[Fleet], tmp_path: Path) -> None:
+    f = make(fleet_factory, tmp_path, 1, "px4")
+    f.start_mock()
+    f.start_bridge(0, "--geofence", "35")  # home is 45 m from the target
+    assert f.procs["bridge0"].wait(20) == 1
+    assert "outside the 35 m geofence" in f.log("bridge0")
+    assert f.gcs is not None and f.gcs.mode(1, "px4") != "OFFBOARD"
+
+
 def test_broadcast_peers_team_of_three(fleet_factory: list[Fleet], tmp_path: Path) -> None:
     f = make(fleet_factory, tmp_path, 3, "px4")
     f.broadcast_port = free_udp_port()
