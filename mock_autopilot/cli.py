@@ -18,6 +18,7 @@ __all__ = ["build_parser", "config_from_args", "main"]
 log = logging.getLogger("mock_autopilot")
 
 EXIT_CONFIG = 2
+DEFAULT_GCS_PORT = 14550
 EXIT_PORT = 3
 
 
@@ -72,8 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--gcs-port",
         type=int,
-        default=14550,
-        help="also stream every vehicle to 127.0.0.1:GCS_PORT (0 = off)",
+        default=None,
+        help="also stream every vehicle to 127.0.0.1:GCS_PORT (0 = off; default 14550, "
+        "turned off with a warning when 14550 is a vehicle port, i.e. more than 10 "
+        "vehicles at the default base port)",
     )
     g.add_argument(
         "--target-host",
@@ -168,11 +171,23 @@ def build_parser() -> argparse.ArgumentParser:
 def config_from_args(args: argparse.Namespace) -> MockConfig:
     lat, lon, alt = _floats(args.home, 3, "home")
     wind_n, wind_e = _floats(args.wind, 2, "wind")
+    gcs_port = args.gcs_port
+    if gcs_port is None:
+        gcs_port = DEFAULT_GCS_PORT
+        vehicle_ports = set(range(args.base_port, args.base_port + args.vehicles))
+        vehicle_ports |= {p + 40 for p in vehicle_ports}
+        if gcs_port in vehicle_ports:
+            log.warning(
+                "GCS stream off: port %d is a vehicle port with %d vehicles from %d "
+                "(pass --gcs-port to choose another)",
+                gcs_port, args.vehicles, args.base_port,
+            )  # fmt: skip
+            gcs_port = 0
     return MockConfig(
         vehicles=args.vehicles,
         personality=args.personality,
         base_port=args.base_port,
-        gcs_port=args.gcs_port,
+        gcs_port=gcs_port,
         target_host=args.target_host,
         bind_host=args.bind_host,
         speed=args.speed,

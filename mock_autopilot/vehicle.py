@@ -35,7 +35,6 @@ from enum import IntEnum
 from typing import Any
 
 import numpy as np
-import pymap3d
 
 from bridge.mavlink.autopilots import (
     MAV_FRAME_BODY_NED,
@@ -48,6 +47,7 @@ from bridge.mavlink.autopilots import (
 )
 from bridge.mavlink.codec import mavlink2
 from mock_autopilot import physics
+from mock_autopilot.geodesy import NedToGeodetic
 from mock_autopilot.params import ParamStore, decode_param, encode_param
 from mock_autopilot.personality import Personality
 from mock_autopilot.streams import StreamScheduler
@@ -207,6 +207,7 @@ class Vehicle:
         self._warned: set[str] = set()
         self._guided_zeroed = False
         self._rng = np.random.default_rng([cfg.seed, cfg.instance])
+        self._geo = NedToGeodetic(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
         self.ekf_init_s = (
             cfg.ekf_init_s if cfg.ekf_init_s is not None else self.p.ekf_init_default_s
         )
@@ -820,14 +821,7 @@ class Vehicle:
                 t_ms, s.north_m + n0, s.east_m + e0, s.down_m + d0, s.vn_m_s, s.ve_m_s, s.vd_m_s
             )
         if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = pymap3d.ned2geodetic(
-                s.north_m + n0,
-                s.east_m + e0,
-                s.down_m + d0,
-                self.cfg.home_lat_deg,
-                self.cfg.home_lon_deg,
-                self.cfg.home_alt_m,
-            )
+            lat, lon, alt = self._geo.convert(s.north_m + n0, s.east_m + e0, s.down_m + d0)
             hdg = round(math.degrees(s.yaw_rad) % 360.0 * 100.0) % 36000
             return mavlink2.MAVLink_global_position_int_message(
                 t_ms,

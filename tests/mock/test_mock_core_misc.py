@@ -263,3 +263,18 @@ def test_config_errors_name_the_field(field: str, kwargs: dict[str, object]) -> 
     with pytest.raises(ConfigError) as err:
         MockConfig(**kwargs)  # type: ignore[arg-type]
     assert err.value.field == field
+
+
+def test_fast_geodesy_matches_pymap3d_below_wire_resolution() -> None:
+    from mock_autopilot.geodesy import NedToGeodetic
+
+    conv = NedToGeodetic(47.397742, 8.545594, 488.0)
+    rng = random.Random(3)
+    point = [0.0, 0.0, -10.0]
+    for _ in range(2000):  # a random walk over ~km scales, re-anchoring on the way
+        point = [point[0] + rng.uniform(-5, 5), point[1] + rng.uniform(-5, 5), -10.0]
+        lat, lon, alt = conv.convert(*point)
+        exact = pymap3d.ned2geodetic(*point, 47.397742, 8.545594, 488.0)
+        assert abs(lat - exact[0]) * 1.11e5 < 0.002  # metres, vs 1e-7 deg ~ 1.1 cm
+        assert abs(lon - exact[1]) * 1.11e5 * math.cos(math.radians(lat)) < 0.002
+        assert abs(alt - exact[2]) < 0.001
