@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from bridge.errors import BridgeError
-from sitl import sweep
+from sitl import fly, sweep
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,6 +25,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sweep.add_arguments(p_sweep)
     p_sweep.set_defaults(func=sweep.run)
+    p_fly = sub.add_parser(
+        "fly",
+        help="fly the whole pipeline: one mock autopilot, one nf-bridge per vehicle",
+        description="Start one mock-autopilot and N nf-bridge processes, watch the mock's GCS "
+        "stream until the mission criteria hold for the settle time (or --duration), stop "
+        "everything, merge the per-vehicle MCAP logs into one flight log and print the metrics "
+        "computed from it. Exit status 0 only if the mission succeeded.",
+    )
+    fly.add_arguments(p_fly)
+    p_fly.set_defaults(func=fly.run)
+    p_demo = sub.add_parser(
+        "demo", help="fly the default scenario (make demo)", description=fly.demo.__doc__
+    )
+    p_demo.add_argument("--speed", type=float, default=None, help="simulation speed factor")
+    p_demo.set_defaults(func=fly.demo)
     return parser
 
 

@@ -1,0 +1,335 @@
+"""``nf-sitl fly``: the whole pipeline as separate OS processes, judged and logged.
+
+One mock autopilot and one nf-bridge per vehicle are started from a plan
+(``sitl.plan``); the harness listens to the mock's GCS stream, shows progress, stops
+when the mission criteria have held for the settle time (or at the duration), stops
+every process, merges the bridges' MCAP logs into one flight file, and reports the
+metrics that ``nf-log analyze`` computes from that file (the same code as the sweep).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import random
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from bridge.errors import BridgeError, ConfigError
+from bridge.flightlog.analysis import analyze_log, json_safe
+from bridge.flightlog.merge import merge
+from bridge.flightlog.plot import plot_analysis
+from bridge.flightlog.reader import read_log
+from bridge.frames import MissionFrame
+from bridge.mavlink.autopilots import autopilot_for_heartbeat, is_armed
+from bridge.mavlink.codec import MavlinkCodec
+from sitl.plan import PEER_PORT_OFFSET, FlightPlan, Ports, plan_flight
+from sitl.scenario import Scenario, load_scenario
+from sitl.supervisor import Supervisor, stderr_echo
+from sitl.tracker import FlightTracker, Status
+
+# The harness's own MAVLink identity on the GCS link (a ground station's usual id).
+GCS_SYSID = 255
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", help="scenario TOML (schema in docs/sitl.md); default built-in")
+    p.add_argument("--vehicles", type=int, help="team size (overrides the scenario)")
+    p.add_argument("--personality", choices=("px4", "ardupilot"), help="mock autopilot kind")
+    p.add_argument("--speed", type=float, help="simulation speed factor (overrides)")
+    p.add_argument("--duration", type=float, help="give up after this many simulated seconds")
+    p.add_argument("--out", help="flight log path (default logs/<name>-<time>.mcap)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    p.add_argument("--verbose", action="store_true", help="echo every process's output")
+
+
+def port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def find_ports(n: int, gcs_port: int, rng: random.Random | None = None) -> Ports:
+    """A base port whose offboard, mock-side and peer ranges are all free on loopback."""
+    rng = rng or random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - PEER_PORT_OFFSET - n, 100)
+        wanted = [*range(base, base + n), *range(base + 40, base + 40 + n)]
+        wanted += list(range(base + PEER_PORT_OFFSET, base + PEER_PORT_OFFSET + n))
+        if all(port_free(p) for p in wanted):
+            return Ports(base=base, gcs=gcs_port, peer_base=base + PEER_PORT_OFFSET)
+    raise BridgeError("no free block of UDP ports found on 127.0.0.1")
+
+
+class GcsProtocol(asyncio.DatagramProtocol):
+    """The harness's GCS link: decodes what the mock streams, feeds the tracker."""
+
+    def __init__(self, tracker: FlightTracker) -> None:
+        self.tracker = tracker
+        self.codec = MavlinkCodec(GCS_SYSID, 190)
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        for msg in self.codec.parse_buffer(data):
+            kind = msg.get_type()
+            sysid = msg.get_srcSystem()
+            if kind == "GLOBAL_POSITION_INT":
+                self.tracker.on_position(
+                    sysid,
+                    msg.time_boot_ms / 1000.0,
+                    msg.lat * 1e-7,
+                    msg.lon * 1e-7,
+                    msg.alt / 1000.0,
+                    msg.relative_alt / 1000.0,
+                )
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                ap = autopilot_for_heartbeat(msg.autopilot)
+                mode = ap.heartbeat_mode(msg) if ap is not None else None
+                self.tracker.on_heartbeat(sysid, mode, is_armed(msg.base_mode))
+
+
+def _fmt(v: float | None, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def status_table(status: Status, n: int) -> Table:
+    t = Table(title=f"nf-sitl fly: sim {status.sim_time_s:6.1f} s", min_width=60)
+    t.add_column("vehicles seen / airborne")
+    t.add_column("eta_D")
+    t.add_column("radial err %")
+    t.add_column("spacing err deg")
+    t.add_column("min dist m")
+    t.add_column("criteria held s")
+    t.add_row(
+        f"{status.seen}/{n} / {status.airborne}",
+        _fmt(status.eta_d, ".4f"),
+        _fmt(None if status.radial_error is None else 100 * status.radial_error, ".2f"),
+        _fmt(status.spacing_error_deg, ".2f"),
+        _fmt(status.min_distance_m, ".1f"),
+        f"{status.held_s:.1f}",
+    )
+    t.caption = "modes: " + " ".join(f"{k}:{v or '?'}" for k, v in status.modes.items())
+    return t
+
+
+def status_line(status: Status, n: int) -> str:
+    modes = ",".join(f"{k}:{v or '?'}" for k, v in status.modes.items())
+    return (
+        f"sim {status.sim_time_s:6.1f} s  seen {status.seen}/{n} airborne {status.airborne}  "
+        f"eta_D {_fmt(status.eta_d, '.4f')}  radial "
+        f"{_fmt(None if status.radial_error is None else 100 * status.radial_error, '.2f')} %  "
+        f"spacing {_fmt(status.spacing_error_deg, '.2f')} deg  "
+        f"min {_fmt(status.min_distance_m, '.1f')} m  held {status.held_s:.1f} s  [{modes}]"
+    )
+
+
+@dataclass(frozen=True)
+class FlightOutcome:
+    criteria_held: bool
+    sim_time_s: float
+    wall_time_s: float
+    reason: str
+
+
+async def _watch(
+    sup: Supervisor,
+    tracker: FlightTracker,
+    scenario: Scenario,
+    show: TextIO,
+    live: bool,
+    stop_requested: asyncio.Event,
+) -> FlightOutcome:
+    started = time.monotonic()
+    # Wall-clock guard in case the simulation clock stalls (no telemetry at all).
+    wall_limit = scenario.duration_s / scenario.sim.speed * 1.5 + 60.0
+    last_line = 0.0
+    console = Console(file=show)
+    with contextlib.ExitStack() as stack:
+        view = stack.enter_context(Live(console=console, auto_refresh=False)) if live else None
+        while True:
+            await asyncio.sleep(0.1)
+            status = tracker.evaluate()
+            wall = time.monotonic() - started
+            if view is not None:
+                view.update(status_table(status, scenario.n), refresh=True)
+            elif wall - last_line >= 5.0:
+                print(status_line(status, scenario.n), file=show, flush=True)
+                last_line = wall
+            sup.check_alive()
+            if tracker.done(status):
+                return FlightOutcome(True, status.sim_time_s, wall, "criteria held")
+            if status.sim_time_s >= scenario.duration_s:
+                return FlightOutcome(False, status.sim_time_s, wall, "duration reached")
+            if wall >= wall_limit:
+                return FlightOutcome(False, status.sim_time_s, wall, "wall-clock limit reached")
+            if stop_requested.is_set():
+                return FlightOutcome(False, status.sim_time_s, wall, "interrupted")
+
+
+async def fly(
+    scenario: Scenario,
+    plan: FlightPlan,
+    gcs_sock: socket.socket,
+    tracker: FlightTracker,
+    run_dir: Path,
+    verbose: bool,
+    show: TextIO,
+) -> FlightOutcome:
+    loop = asyncio.get_running_loop()
+    stop_requested = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop_requested.set)
+    transport, _ = await loop.create_datagram_endpoint(lambda: GcsProtocol(tracker), sock=gcs_sock)
+    sup = Supervisor(run_dir, stderr_echo(verbose))
+    try:
+        await sup.start(plan.mock)
+        for spec in plan.bridges:
+            await sup.start(spec)
+        outcome = await _watch(
+            sup, tracker, scenario, show, show.isatty() and not verbose, stop_requested
+        )
+    finally:
+        # Bridges first (they run their end action), then the autopilot.
+        await sup.stop([b.name for b in plan.bridges], grace_s=5.0)
+        await sup.stop([plan.mock.name], grace_s=3.0)
+        transport.close()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    return outcome
+
+
+def summarize_flight(
+    scenario: Scenario, outcome: FlightOutcome, log_path: Path, png_path: Path
+) -> dict[str, Any]:
+    """The summary: metrics computed from the merged log by nf-log's analysis."""
+    analysis = analyze_log(read_log(log_path))
+    plot_analysis(analysis, png_path, title=f"{scenario.name}: {scenario.n} vehicles")
+    metrics = json_safe(analysis.metrics)
+    summary: dict[str, Any] = {
+        "scenario": scenario.name,
+        "n": scenario.n,
+        "personality": scenario.sim.personality,
+        "speed": scenario.sim.speed,
+        **metrics,
+        "success": bool(metrics["success"]) and outcome.criteria_held,
+        "criteria_held": outcome.criteria_held,
+        "reason": outcome.reason,
+        "log": str(log_path),
+        "plot": str(png_path),
+        "sim_time_s": round(outcome.sim_time_s, 3),
+        "wall_time_s": round(outcome.wall_time_s, 3),
+    }
+    return summary
+
+
+def print_summary(summary: dict[str, Any], out: TextIO) -> None:
+    def f(key: str, spec: str) -> str:
+        v = summary.get(key)
+        return "n/a" if v is None else format(v, spec)
+
+    lines = [
+        f"{'SUCCESS' if summary['success'] else 'FAILED'} ({summary['reason']}): "
+        f"{summary['n']} vehicles, {summary['personality']}, speed {summary['speed']:g}",
+        f"  eta_D {f('eta_d', '.5f')}   info ratio {f('info_ratio', '.5f')}",
+        f"  radial error {100 * summary['radial_error']:.3f} %   "
+        f"spacing error {f('spacing_error_deg', '.3f')} deg",
+        f"  min distance {f('min_distance_m', '.2f')} m   collisions {summary['collisions']}",
+        f"  T_conv {f('t_conv_s', '.1f')} s   T_lb {f('t_lb_s', '.1f')} s   "
+        f"sim {summary['sim_time_s']:.1f} s in {summary['wall_time_s']:.1f} s wall",
+        f"  log:  {summary['log']}",
+        f"  plot: {summary['plot']}",
+    ]
+    print("\n".join(lines), file=out)
+
+
+def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    scenario = load_scenario(args.scenario).with_overrides(
+        vehicles=args.vehicles,
+        speed=args.speed,
+        duration_s=args.duration,
+        personality=args.personality,
+    )
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    log_path = Path(args.out) if args.out else Path("logs") / f"{scenario.name}-{stamp}.mcap"
+    if log_path.suffix != ".mcap":
+        raise ConfigError("--out", str(log_path), "must end in .mcap")
+    run_dir = log_path.with_suffix("")
+    run_dir = run_dir.parent / f"{run_dir.name}.d"
+    start_unix_ns = time.time_ns()
+
+    gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        gcs_sock.bind(("127.0.0.1", 0))
+        ports = find_ports(scenario.n, gcs_sock.getsockname()[1])
+        plan = plan_flight(scenario, ports, run_dir.resolve(), start_unix_ns)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        plan.scenario_path.write_text(plan.scenario_toml)
+        if args.dry_run:
+            print(f"# the bridges read {plan.scenario_path} (written); run each line:", file=out)
+            for spec in plan.processes:
+                print(spec.shell(), file=out)
+            return 0
+        cfg = scenario.mission_config()
+        lat0, lon0 = (float(v) for v in scenario.mission["target"])
+        origin = scenario.mission.get("origin")
+        frame = (
+            MissionFrame(*(float(v) for v in origin))
+            if origin
+            else MissionFrame(lat0, lon0, scenario.sim.home[2])
+        )
+        target = frame.to_ne_m(lat0, lon0)
+        tracker = FlightTracker(
+            n=scenario.n,
+            frame=frame,
+            target_ne_m=np.asarray(target),
+            cfg=cfg,
+            altitude_m=float(scenario.mission.get("altitude_m", 20.0)),
+            settle_s=scenario.settle_s,
+        )
+        show = sys.stderr
+        outcome = asyncio.run(fly(scenario, plan, gcs_sock, tracker, run_dir, args.verbose, show))
+    finally:
+        gcs_sock.close()
+
+    missing = [p for p in plan.vehicle_logs if not p.exists()]
+    if missing:
+        raise BridgeError(f"no flight log from {', '.join(map(str, missing))} (see {run_dir})")
+    merge(plan.vehicle_logs, log_path)
+    summary = summarize_flight(scenario, outcome, log_path, log_path.with_suffix(".png"))
+    if args.json:
+        print(json.dumps(summary), file=out)
+    else:
+        print_summary(summary, out)
+    return 0 if summary["success"] else 1
+
+
+def demo(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """``make demo``: fly the default scenario and show where the results are."""
+    ns = argparse.Namespace(
+        scenario=None,
+        vehicles=None,
+        personality=None,
+        speed=args.speed,
+        duration=None,
+        out=None,
+        json=False,
+        dry_run=False,
+        verbose=False,
+    )
+    return run(ns, out)

@@ -1,0 +1,125 @@
+"""Plan a flight: a pure function from a scenario and its ports to process specs.
+
+Nothing here starts a process or opens a socket; ``sitl.supervisor`` runs the plan,
+``nf-sitl fly --dry-run`` prints it so a user can run the same commands by hand (or on
+several machines, changing the addresses).
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from sitl.scenario import Scenario
+
+# Peer exchange ports sit this far above the vehicles' offboard ports.
+PEER_PORT_OFFSET = 1000
+
+
+@dataclass(frozen=True)
+class Ports:
+    """Every port one flight uses. ``base`` is instance 0's offboard port (the mock sends
+    to base+i from base+40+i), ``gcs`` the harness's listening port, ``peer_base`` the
+    first bridge's peer port."""
+
+    base: int
+    gcs: int
+    peer_base: int
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One OS process of the flight."""
+
+    name: str
+    argv: tuple[str, ...]
+    env: dict[str, str] = field(default_factory=dict)
+
+    def shell(self) -> str:
+        """The command line a user can paste into a terminal."""
+        env = " ".join(f"{k}={shlex.quote(v)}" for k, v in sorted(self.env.items()))
+        cmd = shlex.join(self.argv)
+        return f"{env} {cmd}" if env else cmd
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    mock: ProcessSpec
+    bridges: tuple[ProcessSpec, ...]
+    scenario_toml: str
+    scenario_path: Path
+    vehicle_logs: tuple[Path, ...]
+
+    @property
+    def processes(self) -> tuple[ProcessSpec, ...]:
+        return (self.mock, *self.bridges)
+
+
+def _script(name: str) -> str:
+    """The console script next to the running interpreter (the venv's), else by name."""
+    candidate = Path(sys.executable).with_name(name)
+    return str(candidate) if candidate.exists() else name
+
+
+def bridge_scenario(scenario: Scenario, ports: Ports, run_dir: Path) -> dict[str, Any]:
+    """The resolved scenario the bridges read: the mission tables plus [[vehicles]]."""
+    vehicles = [
+        {
+            "connect": f"udpin:127.0.0.1:{ports.base + i}",
+            "peer_listen": f"127.0.0.1:{ports.peer_base + i}",
+            "log": str(run_dir / f"vehicle-{i}.mcap"),
+        }
+        for i in range(scenario.n)
+    ]
+    doc: dict[str, Any] = {"name": scenario.name, "mission": dict(scenario.mission)}
+    for key in ("guidance", "peers", "bridge"):
+        table = getattr(scenario, key)
+        if table:
+            doc[key] = dict(table)
+    doc["vehicles"] = vehicles
+    return doc
+
+
+def plan_flight(scenario: Scenario, ports: Ports, run_dir: Path, start_unix_ns: int) -> FlightPlan:
+    """Process specs for one mock autopilot and one nf-bridge per vehicle."""
+    sim = scenario.sim
+    lat, lon, alt = sim.home
+    mock_argv = (
+        _script("mock-autopilot"),
+        "--vehicles", str(sim.vehicles),
+        "--personality", sim.personality,
+        "--base-port", str(ports.base),
+        "--gcs-port", str(ports.gcs),
+        "--speed", f"{sim.speed:g}",
+        "--home", f"{lat:.7f},{lon:.7f},{alt:.2f}",
+        "--spacing-m", f"{sim.spacing_m:g}",
+        "--tau-s", f"{sim.tau_s:g}",
+        "--seed", str(sim.seed),
+        "--bind-host", "127.0.0.1",
+        *sim.extra_args,
+    )  # fmt: skip
+    scenario_path = run_dir / "scenario.toml"
+    doc = bridge_scenario(scenario, ports, run_dir)
+    bridges = tuple(
+        ProcessSpec(
+            name=f"bridge{i}",
+            argv=(
+                _script("nf-bridge"),
+                *("--scenario", str(scenario_path), "--vehicle", str(i)),
+                *("--time-scale", f"{sim.speed:g}", "--log-start-ns", str(start_unix_ns)),
+            ),
+        )
+        for i in range(scenario.n)
+    )
+    return FlightPlan(
+        mock=ProcessSpec(name="mock", argv=mock_argv),
+        bridges=bridges,
+        scenario_toml=tomli_w.dumps(doc),
+        scenario_path=scenario_path,
+        vehicle_logs=tuple(Path(v["log"]) for v in doc["vehicles"]),
+    )

@@ -1,0 +1,120 @@
+"""What the harness sees of a flight, from the mock's GCS stream: a pure state machine.
+
+Fed with decoded HEARTBEAT and GLOBAL_POSITION_INT messages and the simulation time
+they carry; says when the mission criteria (guidance.md Sec. 5, the sweep's success
+rule) have held for the settle time. Uses the one metrics implementation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bridge.frames import MissionFrame
+from bridge.guidance import MissionConfig
+from bridge.guidance.fisher import eta_d
+from bridge.guidance.metrics import (
+    ETA_D_MIN,
+    RADIAL_ERROR_MAX,
+    SPACING_ERROR_MAX_DEG,
+    min_pair_distance_m,
+    radial_error,
+    spacing_error_deg,
+)
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class VehicleView:
+    sysid: int
+    ned_m: Array
+    sim_time_s: float
+    rel_alt_m: float = 0.0
+    mode: str | None = None
+    armed: bool = False
+
+
+@dataclass(frozen=True)
+class Status:
+    """One evaluation of the team's state (None where not enough vehicles are seen)."""
+
+    sim_time_s: float
+    seen: int
+    airborne: int
+    eta_d: float | None
+    radial_error: float | None
+    spacing_error_deg: float | None
+    min_distance_m: float | None
+    ok: bool
+    held_s: float
+    modes: dict[int, str | None]
+
+
+@dataclass
+class FlightTracker:
+    """Latest position per vehicle, the running minimum distance, the criteria clock."""
+
+    n: int
+    frame: MissionFrame
+    target_ne_m: Array
+    cfg: MissionConfig
+    altitude_m: float
+    settle_s: float
+    vehicles: dict[int, VehicleView] = field(default_factory=dict)
+    min_distance_seen_m: float = float("inf")
+    _ok_since: float | None = None
+    sim_time_s: float = 0.0
+
+    def on_position(
+        self, sysid: int, sim_time_s: float, lat: float, lon: float, alt: float, rel_alt_m: float
+    ) -> None:
+        """A GLOBAL_POSITION_INT: degrees, metres AMSL, metres above home."""
+        ned = self.frame.to_ned_m(lat, lon, alt)
+        v = self.vehicles.get(sysid)
+        if v is None:
+            self.vehicles[sysid] = VehicleView(sysid, ned, sim_time_s, rel_alt_m)
+        else:
+            v.ned_m, v.sim_time_s, v.rel_alt_m = ned, sim_time_s, rel_alt_m
+        self.sim_time_s = max(self.sim_time_s, sim_time_s)
+        if len(self.vehicles) >= 2:
+            q = np.stack([x.ned_m[:2] for x in self.vehicles.values()])
+            self.min_distance_seen_m = min(self.min_distance_seen_m, float(min_pair_distance_m(q)))
+
+    def on_heartbeat(self, sysid: int, mode: str | None, armed: bool) -> None:
+        v = self.vehicles.get(sysid)
+        if v is not None:
+            v.mode, v.armed = mode, armed
+
+    def evaluate(self) -> Status:
+        vs = sorted(self.vehicles.values(), key=lambda v: v.sysid)
+        modes = {v.sysid: v.mode for v in vs}
+        airborne = sum(1 for v in vs if v.armed and v.rel_alt_m > 0.5 * self.altitude_m)
+        if len(vs) < self.n:
+            self._ok_since = None
+            return Status(
+                self.sim_time_s, len(vs), airborne, None, None, None, None, False, 0.0, modes
+            )
+        q = np.stack([v.ned_m[:2] for v in vs])
+        eta = float(eta_d(q, self.target_ne_m, self.cfg))
+        rad = float(radial_error(q, self.target_ne_m, self.cfg))
+        sp = float(spacing_error_deg(q, self.target_ne_m))
+        mind = float(min_pair_distance_m(q)) if self.n > 1 else float("inf")
+        ok = (
+            airborne == self.n
+            and eta >= ETA_D_MIN
+            and rad <= RADIAL_ERROR_MAX
+            and sp <= SPACING_ERROR_MAX_DEG
+            and self.min_distance_seen_m >= self.cfg.collision_radius_m
+        )
+        if ok and self._ok_since is None:
+            self._ok_since = self.sim_time_s
+        elif not ok:
+            self._ok_since = None
+        held = 0.0 if self._ok_since is None else self.sim_time_s - self._ok_since
+        return Status(self.sim_time_s, len(vs), airborne, eta, rad, sp, mind, ok, held, modes)
+
+    def done(self, status: Status) -> bool:
+        return status.ok and status.held_s >= self.settle_s
