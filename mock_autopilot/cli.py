@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import hashlib
 import logging
 import sys
 from collections.abc import Sequence
@@ -159,6 +160,20 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="override a personality parameter at boot (repeatable)",
     )
+    g = p.add_argument_group("signing")
+    g.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="KEY",
+        help="enable MAVLink 2 signing: 64 hex digits (the 32-byte key) or a passphrase "
+        "(key = SHA-256 of it, as MAVProxy's 'signing setup' does); outgoing frames are "
+        "signed, unsigned or badly signed input is dropped",
+    )
+    g.add_argument(
+        "--allow-unsigned",
+        action="store_true",
+        help="with --signing-key, still accept unsigned input (outgoing stays signed)",
+    )
     p.add_argument(
         "--log-level",
         default="WARNING",
@@ -207,7 +222,22 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         telemetry_hz=args.telemetry_hz,
         duration_s=args.duration,
         param_overrides=tuple(_param(t) for t in args.param),
+        signing_key=_signing_key(args.signing_key),
+        allow_unsigned=args.allow_unsigned,
     )
+
+
+def _signing_key(text: str | None) -> bytes | None:
+    if text is None:
+        return None
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    if not text:
+        raise ConfigError("signing_key", text, "empty", "give 64 hex digits or a passphrase")
+    return hashlib.sha256(text.encode()).digest()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

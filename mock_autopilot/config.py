@@ -50,6 +50,10 @@ class MockConfig:
     telemetry_hz: float | None = None
     duration_s: float | None = None
     param_overrides: tuple[tuple[str, float], ...] = ()
+    #: MAVLink 2 signing: 32-byte secret key (None = off); sign everything we send and
+    #: drop unsigned/badly signed input unless ``allow_unsigned``.
+    signing_key: bytes | None = None
+    allow_unsigned: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicles <= MAX_VEHICLES:
@@ -106,6 +110,9 @@ class MockConfig:
                 )  # fmt: skip
             if not math.isfinite(value):
                 raise ConfigError("param", f"{name}={value}", "value must be finite")
+
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ConfigError("signing_key", len(self.signing_key), "must be 32 bytes")
 
     def offboard_port(self, instance: int) -> int:
         return self.base_port + instance

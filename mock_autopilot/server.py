@@ -52,8 +52,10 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         now_s: Callable[[], float],
         offboard_addr: Addr,
         gcs_addr: Addr | None,
+        signing: tuple[bytes, bool] | None = None,
     ) -> None:
         self.vehicle = vehicle
+        self.signing = signing
         self.now_s = now_s
         self.offboard_addr = offboard_addr
         self.gcs_addr = gcs_addr
@@ -78,6 +80,14 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
                     del self._codecs[oldest]
             v = self.vehicle.cfg
             codec = MavlinkCodec(v.sysid, v.compid, accept_mavlink1=False)
+            if self.signing is not None:
+                key, allow_unsigned = self.signing
+                codec.enable_signing(
+                    key,
+                    link_id=v.instance & 0xFF,
+                    timestamp_10us=signing_timestamp_10us(time.time()),
+                    allow_unsigned=(lambda _msg_id: True) if allow_unsigned else None,
+                )
             self._codecs[addr] = codec
         return codec
 
@@ -154,8 +164,9 @@ class MockServer:
         try:
             for i, vehicle in enumerate(self.vehicles):
                 port = cfg.local_port(i)
+                signing = (cfg.signing_key, cfg.allow_unsigned) if cfg.signing_key else None
                 ep = VehicleEndpoint(
-                    vehicle, self.now_s, (cfg.target_host, cfg.offboard_port(i)), gcs
+                    vehicle, self.now_s, (cfg.target_host, cfg.offboard_port(i)), gcs, signing
                 )
                 try:
                     await loop.create_datagram_endpoint(
@@ -199,6 +210,11 @@ class MockServer:
                     await asyncio.wait_for(stop.wait(), timeout=wait)
             else:
                 await asyncio.sleep(0)
+
+
+def signing_timestamp_10us(unix_s: float) -> int:
+    """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 00:00:00 UTC."""
+    return max(0, int((unix_s - 1420070400.0) * 1e5))
 
 
 def _factory(ep: VehicleEndpoint) -> Callable[[], VehicleEndpoint]:

@@ -278,3 +278,18 @@ def test_fast_geodesy_matches_pymap3d_below_wire_resolution() -> None:
         assert abs(lat - exact[0]) * 1.11e5 < 0.002  # metres, vs 1e-7 deg ~ 1.1 cm
         assert abs(lon - exact[1]) * 1.11e5 * math.cos(math.radians(lat)) < 0.002
         assert abs(alt - exact[2]) < 0.001
+
+
+def test_cli_defaults_turn_gcs_off_only_when_it_collides() -> None:
+    from mock_autopilot.cli import build_parser, config_from_args
+
+    parse = build_parser().parse_args
+    assert config_from_args(parse([])).gcs_port == 14550
+    assert config_from_args(parse(["--vehicles", "32"])).gcs_port == 0
+    with pytest.raises(ConfigError):
+        config_from_args(parse(["--vehicles", "32", "--gcs-port", "14550"]))
+    cfg = config_from_args(parse(["--signing-key", "ab" * 32, "--home", "1,2,3"]))
+    assert cfg.signing_key == bytes([0xAB] * 32)
+    assert (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m) == (1.0, 2.0, 3.0)
+    with pytest.raises(ConfigError):
+        config_from_args(parse(["--wind", "1"]))

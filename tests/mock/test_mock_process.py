@@ -281,3 +281,25 @@ def test_duration_ends_the_run(mock_process: Any, client_factory: Any) -> None:
                         "--speed", "10")  # fmt: skip
     client_factory(base).wait_for("HEARTBEAT", timeout_s=10)
     assert mock.proc.wait(timeout=10) == 0
+
+
+def test_signing_signs_output_and_drops_unsigned_input(
+    mock_process: Any, client_factory: Any
+) -> None:
+    import hashlib
+
+    base = free_base_port(1)
+    mock_process("--base-port", str(base), "--gcs-port", "0", "--signing-key", "swordfish")
+    key = hashlib.sha256(b"swordfish").digest()
+    unsigned = client_factory(base)
+    hb = unsigned.wait_for("HEARTBEAT", timeout_s=10)  # output is signed; decodes unverified
+    assert hb._msgbuf[2] & 1  # MAVLINK_IFLAG_SIGNED
+    unsigned.send(unsigned.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+    assert [m for m in unsigned.poll(0.5) if m.get_type() == "COMMAND_ACK"] == []
+    peer = unsigned.peer
+    unsigned.close()
+    signed = client_factory(base)
+    signed.codec.enable_signing(key, timestamp_10us=int((time.time() - 1420070400) * 1e5))
+    signed.send(signed.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0), peer)
+    ack = signed.wait_for("COMMAND_ACK", timeout_s=2)
+    assert ack.command == 512 and ack._signed
