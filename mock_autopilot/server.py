@@ -63,6 +63,7 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         self._codecs: dict[Addr, MavlinkCodec] = {}
         self.rx_datagrams = 0
         self.rx_errors = 0
+        self.handler_errors = 0
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]  # a datagram transport
@@ -110,7 +111,12 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
             if target in (0, me.sysid) and peer != self.gcs_addr and peer != self.offboard_addr:
                 log.info("vehicle %d: offboard peer is now %s:%d", me.sysid, *peer)
                 self.offboard_addr = peer
-            out.extend(self.vehicle.handle(msg, now))
+            try:
+                out.extend(self.vehicle.handle(msg, now))
+            except Exception:  # a peer must never take the vehicle down; keep serving
+                self.handler_errors += 1
+                if self.handler_errors == 1:
+                    log.exception("vehicle %d: error handling %s", me.sysid, msg.get_type())
         if out:
             self.send(out, extra=peer)
 

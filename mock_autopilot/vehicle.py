@@ -111,6 +111,7 @@ EPS_S = 1e-6
 HOLD_GAIN_1_S = 1.0
 #: Horizontal RTL speed (m/s) and arrival radius (m).
 RTL_SPEED_M_S = 5.0
+FALL_SPEED_M_S = 10.0
 RTL_ARRIVED_M = 0.5
 
 
@@ -334,6 +335,11 @@ class Vehicle:
     def _command(self, dt_s: float, t_s: float) -> physics.Command:
         lim = self._limits()
         if not self.armed:
+            if not self.state.on_ground:
+                # Motors off in the air (forced disarm): it falls; crudely, at 10 m/s.
+                return physics.Command(
+                    vd_m_s=FALL_SPEED_M_S, **{**lim, "v_max_down_m_s": FALL_SPEED_M_S}
+                )
             return physics.Command(**lim)
         s = self.state
         if self.landed == LandedState.TAKEOFF:

@@ -293,3 +293,46 @@ def test_cli_defaults_turn_gcs_off_only_when_it_collides() -> None:
     assert (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m) == (1.0, 2.0, 3.0)
     with pytest.raises(ConfigError):
         config_from_args(parse(["--wind", "1"]))
+
+
+_floats32 = st.one_of(
+    st.floats(width=32, allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, 1.0, -1.0, 21196.0, 148.0, 242.0, 32.0, 1e9, -1e9]),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    personality=st.sampled_from(["px4", "ardupilot"]),
+    command=st.one_of(
+        st.sampled_from([20, 21, 22, 176, 400, 510, 511, 512, 520]), st.integers(0, 65535)
+    ),
+    params=st.lists(_floats32, min_size=7, max_size=7),
+    frame=st.integers(0, 255),
+    mask=st.integers(0, 65535),
+    values=st.lists(_floats32, min_size=11, max_size=11),
+)
+def test_valid_frames_with_random_fields_never_raise(
+    personality: str,
+    command: int,
+    params: list[float],
+    frame: int,
+    mask: int,
+    values: list[float],
+) -> None:
+    sim = CoreSim(personality, ekf_init_s=0.0)
+    sim.run(0.1)
+    acks = [
+        r
+        for r in sim.send(sim.mav.command_long_encode(1, 1, command, 0, *params))
+        if r.get_type() == "COMMAND_ACK"
+    ]
+    assert len(acks) == 1 and acks[0].command == command
+    sim.send(sim.mav.set_position_target_local_ned_encode(0, 1, 1, frame, mask, *values))
+    sim.send(sim.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", values[0], 9))
+    sim.send(sim.mav.param_set_encode(1, 1, b"DISARM_DELAY", values[1], 4))
+    sim.send(sim.mav.param_request_read_encode(1, 1, b"", int(mask) - 32768))
+    sim.send(sim.mav.set_mode_encode(1, int(mask) & 0xFF, int(frame) << 16))
+    sim.run(sim.t + 1.5, dt_s=0.1)
+    s = sim.vehicle.state
+    assert all(math.isfinite(x) for x in (s.north_m, s.east_m, s.down_m, s.vn_m_s))
