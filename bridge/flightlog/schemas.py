@@ -189,6 +189,14 @@ SCENE_UPDATE = TopicSchema.from_dict(
     }
 )
 
+POSE_IN_FRAME = TopicSchema.from_dict(
+    {
+        **_obj("foxglove.PoseInFrame", {"timestamp": _TIME, "frame_id": _STR, "pose": _POSE}),
+        "description": "Vehicle pose in the mission frame (x east, y north, z up), heading "
+        "along the horizontal velocity",
+    }
+)
+
 LOG_LEVELS = {"unknown": 0, "debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
 LOG = TopicSchema.from_dict(
@@ -318,4 +326,14 @@ MAVLINK = TopicSchema.from_dict(
     }
 )
 
-ALL = (LOCATION_FIX, SCENE_UPDATE, LOG, VEHICLE_STATE, TARGET_STATE, SETPOINT, GUIDANCE, MAVLINK)
+ALL = (
+    LOCATION_FIX,
+    SCENE_UPDATE,
+    POSE_IN_FRAME,
+    LOG,
+    VEHICLE_STATE,
+    TARGET_STATE,
+    SETPOINT,
+    GUIDANCE,
+    MAVLINK,
+)

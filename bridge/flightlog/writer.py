@@ -27,6 +27,7 @@ Topics written (schemas in :mod:`bridge.flightlog.schemas`):
 
     /vehicle/<sysid>/state     nf.VehicleState        (contract: north_m, east_m, down_m)
     /vehicle/<sysid>/fix       foxglove.LocationFix   (when lat/lon are given)
+    /vehicle/<sysid>/pose      foxglove.PoseInFrame   (frame mission_enu, for the 3D panel)
     /vehicle/<sysid>/setpoint  nf.VelocitySetpoint
     /vehicle/<sysid>/guidance  nf.GuidanceStep        (inputs and outputs of nf_step)
     /vehicle/<sysid>/mavlink   nf.MavlinkFrame        (raw bytes, base64, direction in/out)
@@ -329,7 +330,8 @@ class FlightLogWriter:
         armed: bool = False,
         phase: str = "",
     ) -> None:
-        """``/vehicle/<sysid>/state`` (mission-frame NED) and, with lat/lon, ``.../fix``."""
+        """``/vehicle/<sysid>/state`` (mission-frame NED), ``.../pose`` (the same in ENU for
+        Foxglove's 3D panel) and, with lat/lon, ``.../fix``."""
         lat, lon, alt = _opt(lat_deg), _opt(lon_deg), _opt(alt_m)
         self.write(
             vehicle_topic(sysid, "state"),
@@ -351,6 +353,12 @@ class FlightLogWriter:
                 "armed": bool(armed),
                 "phase": str(phase),
             },
+        )
+        self.write(
+            vehicle_topic(sysid, "pose"),
+            sch.POSE_IN_FRAME,
+            sim_time_s,
+            enu_pose(self.log_time_ns(sim_time_s), north_m, east_m, down_m, vn_m_s, ve_m_s),
         )
         if lat is not None and lon is not None:
             self._fix(
@@ -545,6 +553,28 @@ class FlightLogWriter:
             if self._owns_stream:
                 self._stream.close()
             self.closed = True
+
+
+def enu_pose(
+    log_time_ns: int,
+    north_m: float,
+    east_m: float,
+    down_m: float,
+    vn_m_s: float,
+    ve_m_s: float,
+) -> dict[str, Any]:
+    """foxglove.PoseInFrame in ``mission_enu``; yaw (about z up, from x east) along the
+    horizontal velocity, 0 when hovering (below 0.1 m/s)."""
+    vn, ve = float(vn_m_s), float(ve_m_s)
+    yaw = math.atan2(vn, ve) if math.hypot(vn, ve) > 0.1 else 0.0
+    return {
+        "timestamp": stamp(log_time_ns),
+        "frame_id": SCENE_FRAME,
+        "pose": {
+            "position": {"x": float(east_m), "y": float(north_m), "z": -float(down_m)},
+            "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)},
+        },
+    }
 
 
 def target_scene(

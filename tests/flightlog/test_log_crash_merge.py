@@ -56,7 +56,7 @@ def writer_child(tmp_path: Path) -> Iterator[tuple[subprocess.Popen[bytes], Path
 
 def _count_readable(path: Path) -> int:
     try:
-        return len(read_log(path).messages)
+        return len(read_log(path).topic("/vehicle/1/state"))
     except LogFormatError:  # not created yet, or header not yet on disk
         return 0
 
@@ -80,8 +80,8 @@ def test_sigkill_mid_write_is_readable_up_to_last_chunk(
         reader = NonSeekingReader(fh)
         try:
             for _schema, channel, msg in reader.iter_messages(log_time_order=False):
-                assert channel.topic == "/vehicle/1/state"
-                north.append(json.loads(msg.data)["north_m"])
+                if channel.topic == "/vehicle/1/state":
+                    north.append(json.loads(msg.data)["north_m"])
         except EndOfFile:
             pass  # no footer: the file ends in (or right after) the last chunk
     assert len(north) >= 2000
@@ -91,16 +91,17 @@ def test_sigkill_mid_write_is_readable_up_to_last_chunk(
     # 2. our tolerant reader agrees and flags the file
     log = read_log(path)
     assert log.truncated and log.stop_reason == "file ends before its footer"
-    assert [m.data["north_m"] for m in log.messages] == north
+    states = log.topic("/vehicle/1/state")
+    assert [m.data["north_m"] for m in states] == north
     assert log.mission["radius_m"] == 50.0
-    times = [m.log_time_ns for m in log.messages]
+    times = [m.log_time_ns for m in states]
     assert times == sorted(times)
     assert times[-1] - times[0] == pytest.approx((len(north) - 1) * DT_S * 1e9, abs=1)
 
     # 3. nf-log says so, and analyses what is there
     assert main(["info", str(path), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["truncated"] is True and info["messages"] == len(north)
+    assert info["truncated"] is True and info["messages"] == len(log.messages)
 
     # 4. the seeking reader refuses (no summary) - which is why read_log exists
     with open(path, "rb") as fh, pytest.raises(McapError):

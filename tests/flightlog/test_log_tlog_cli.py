@@ -141,11 +141,13 @@ def test_cli_info_analyze_export(tmp_path: Path, capsys: pytest.CaptureFixture[s
 def test_cli_errors_are_one_line_with_exit_code(tmp_path: Path) -> None:
     bad = tmp_path / "not.mcap"
     bad.write_bytes(b"hello world, not mcap")
+    assert main(["replay", str(bad), "--to", "tcp:x:1"]) == 1
+    with pytest.raises(SystemExit) as usage:
+        main(["frobnicate"])
+    assert usage.value.code == 2
     for args, code in (
         (["info", str(tmp_path / "missing.mcap")], 1),
         (["analyze", str(bad)], 1),
-        (["replay", str(bad), "--to", "tcp:x:1"], 1),
-        (["frobnicate"], 2),
     ):
         proc = subprocess.run(
             [sys.executable, "-m", "bridge.flightlog.cli", *args],

@@ -145,8 +145,9 @@ def test_every_compression_reads_back_with_both_readers(compression: str) -> Non
         for k in range(30):
             log.vehicle_state(1, 0.1 * k, north_m=float(k), east_m=0.0, down_m=-1.0)
     buf.seek(0)
-    lib = [json.loads(m.data)["north_m"] for _, _, m in make_reader(buf).iter_messages()]
-    ours = [m.data["north_m"] for m in read_log(buf.getvalue()).messages]
+    topic = "/vehicle/1/state"
+    lib = [json.loads(m.data)["north_m"] for _, _, m in make_reader(buf).iter_messages([topic])]
+    ours = [m.data["north_m"] for m in read_log(buf.getvalue()).topic(topic)]
     assert lib == ours == [float(k) for k in range(30)]
 
 
