@@ -165,7 +165,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     counts = log.counts()
     duration = log.duration_s()
     start = log.start_unix_ns
-    info = {
+    extra = {name: values for name, values in log.metadata if name != "mission"}
+    info: dict[str, Any] = {
         "file": str(args.file),
         "truncated": log.truncated,
         "stop_reason": log.stop_reason,
@@ -176,6 +177,7 @@ def cmd_info(args: argparse.Namespace) -> int:
             t: {"type": log.channels[t].schema_name, "count": c} for t, c in sorted(counts.items())
         },
         "mission": log.mission,
+        "metadata": extra,
     }
     if args.json:
         print(json.dumps(info))
@@ -188,6 +190,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     print("mission")
     for k, v in sorted(log.mission.items()):
         print(f"  {k:<22} {_fmt_value(v)}")
+    for name, values in extra.items():
+        print(f"metadata   {name}: " + ", ".join(f"{k}={v}" for k, v in values.items()))
     print("topics")
     width = max((len(t) for t in counts), default=5)
     for t, c in sorted(counts.items()):
