@@ -28,6 +28,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from bridge.config import config_from_scenario
 from bridge.errors import BridgeError, ConfigError
 from bridge.flightlog.analysis import analyze_log, json_safe
 from bridge.flightlog.merge import merge
@@ -280,6 +281,9 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         plan = plan_flight(scenario, ports, run_dir.resolve(), start_unix_ns)
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.scenario_path.write_text(plan.scenario_toml)
+        # The bridges' own reader validates the mission tables: fail here, with the key
+        # named, rather than in N processes after the mock has started.
+        config_from_scenario(plan.scenario_path, 0)
         if args.dry_run:
             print(f"# the bridges read {plan.scenario_path} (written); run each line:", file=out)
             for spec in plan.processes:

@@ -54,7 +54,7 @@ class MissionConfig:
     sensing_radius_m: float = 15.0
     k: float = 2.0
     kappa: float = 1.0
-    tau_s: float = 2.0
+    tau_s: float = 1.0
     b1: float = 0.1
     sigma0_m2: float = 1.0
 

@@ -1,0 +1,83 @@
+"""`nf-sitl fly` as a user runs it: real processes, real UDP, a real MCAP file."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bridge.flightlog.reader import read_log
+
+pytestmark = pytest.mark.slow
+
+
+def nf_sitl(*args: str, timeout: float = 150) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "sitl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def no_process_mentions(text: str) -> bool:
+    p = subprocess.run(["pgrep", "-f", text], capture_output=True, text=True)
+    return p.stdout.strip() == ""
+
+
+def test_fly_succeeds_and_the_log_gives_the_same_metrics(tmp_path: Path) -> None:
+    out = tmp_path / "flight.mcap"
+    p = nf_sitl("fly", "--vehicles", "3", "--speed", "4", "--json", "--out", str(out))
+    assert p.returncode == 0, p.stderr[-3000:]
+    summary = json.loads(p.stdout)
+    assert summary["success"] is True and summary["criteria_held"] is True
+    assert summary["collisions"] == 0 and summary["min_distance_m"] >= 5.0
+    assert summary["eta_d"] >= 0.999 and summary["spacing_error_deg"] <= 1.0
+    assert Path(summary["log"]) == out and Path(summary["plot"]).stat().st_size > 10_000
+    assert no_process_mentions(str(tmp_path))
+
+    log = read_log(out)
+    topics = {m.topic for m in log.messages}
+    assert {"/vehicle/1/state", "/vehicle/2/state", "/vehicle/3/state", "/target/state"} <= topics
+    a = subprocess.run(
+        [sys.executable, "-m", "bridge.flightlog.cli", "analyze", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert a.returncode == 0, a.stderr
+    analyzed = json.loads(a.stdout)
+    for key in ("eta_d", "radial_error", "spacing_error_deg", "min_distance_m", "t_conv_s"):
+        assert analyzed[key] == pytest.approx(summary[key], rel=1e-9, abs=1e-12), key
+
+
+def test_fly_gives_up_at_the_duration_and_stops_everything(tmp_path: Path) -> None:
+    out = tmp_path / "short.mcap"
+    p = nf_sitl(
+        "fly", "--vehicles", "2", "--speed", "10", "--duration", "8", "--json", "--out", str(out)
+    )
+    assert p.returncode == 1, p.stderr[-3000:]
+    summary = json.loads(p.stdout)
+    assert summary["success"] is False and summary["reason"] == "duration reached"
+    assert out.exists()
+    assert no_process_mentions(str(tmp_path))
+
+
+def test_dry_run_prints_one_command_per_process(tmp_path: Path) -> None:
+    p = nf_sitl("fly", "--vehicles", "4", "--dry-run", "--out", str(tmp_path / "x.mcap"))
+    assert p.returncode == 0, p.stderr
+    lines = [ln for ln in p.stdout.splitlines() if not ln.startswith("#")]
+    assert len(lines) == 5
+    assert "mock-autopilot" in lines[0] and all("nf-bridge" in ln for ln in lines[1:])
+    assert (tmp_path / "x.d" / "scenario.toml").exists()
+
+
+def test_bad_scenario_key_is_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mission]\nradius = 50\n")
+    p = nf_sitl("fly", "--scenario", str(bad))
+    assert p.returncode == 2
+    assert "mission.radius" in p.stderr and len(p.stderr.strip().splitlines()) == 1

@@ -1,0 +1,99 @@
+"""Scenarios, the flight plan (pure) and the tracker, without starting anything."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge.config import config_from_scenario
+from bridge.errors import ConfigError
+from bridge.frames import MissionFrame
+from sitl.plan import Ports, plan_flight
+from sitl.scenario import load_scenario, parse_scenario
+from sitl.tracker import FlightTracker
+
+SCENARIOS = sorted(Path(__file__).parents[2].joinpath("sitl", "scenarios").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_example_scenarios_load(path: Path) -> None:
+    s = load_scenario(path)
+    assert s.n >= 1 and s.sim.personality in ("px4", "ardupilot")
+
+
+def test_builtin_default_equals_the_written_default() -> None:
+    written = load_scenario(Path(__file__).parents[2] / "sitl/scenarios/default.toml")
+    assert written == load_scenario(None)
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("[mision]\nradius_m = 3", "mision"),
+        ("[mission]\nradius = 3", "mission.radius"),
+        ("[sim]\nvehicles = 0", "sim.vehicles"),
+        ("[sim]\npersonality = 'inav'", "sim.personality"),
+        ("[sim]\nspeed = -1", "sim.speed"),
+        ("[sim]\nvehicles = 40", "n"),
+        ("[sim]\nspacing_m = 4", "sim.spacing_m"),
+        ("[harness]\nsettle = 3", "harness.settle"),
+        ("[mission]\nradius_m = -5", "radius_m"),
+        ("[[vehicles]]\nconnect = 'udpin:0.0.0.0:14540'", "vehicles"),
+        ("[mission\n", "scenario"),
+    ],
+)
+def test_bad_scenarios_name_the_key(text: str, field: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_scenario(text)
+    assert info.value.field == field
+
+
+def test_plan_wires_ports_and_every_bridge_reads_its_own_vehicle(tmp_path: Path) -> None:
+    s = load_scenario(None).with_overrides(vehicles=4, speed=10.0)
+    ports = Ports(base=30000, gcs=31000, peer_base=31500)
+    plan = plan_flight(s, ports, tmp_path, start_unix_ns=123)
+    mock = plan.mock.argv
+    assert mock[mock.index("--base-port") + 1] == "30000"
+    assert mock[mock.index("--gcs-port") + 1] == "31000"
+    assert mock[mock.index("--speed") + 1] == "10"
+    assert len(plan.bridges) == 4
+    plan.scenario_path.write_text(plan.scenario_toml)
+    for i, b in enumerate(plan.bridges):
+        assert b.argv[b.argv.index("--vehicle") + 1] == str(i)
+        assert b.argv[b.argv.index("--time-scale") + 1] == "10"
+        cfg = config_from_scenario(plan.scenario_path, i)
+        # The mock sends instance i's stream to base+i: the bridge must listen there.
+        assert cfg.connect.endswith(f":{30000 + i}")
+        assert cfg.peer_listen is not None and cfg.peer_listen.port == 31500 + i
+        assert sorted(p.port for p in cfg.peers) == [31500 + j for j in range(4) if j != i]
+        assert cfg.mission.radius_m == 50.0
+        assert cfg.log_path == tmp_path / f"vehicle-{i}.mcap"
+    assert "nf-bridge" in plan.bridges[0].shell()
+
+
+def test_tracker_holds_the_criteria_for_the_settle_time() -> None:
+    s = load_scenario(None).with_overrides(vehicles=3)
+    lat0, lon0 = s.mission["target"]
+    frame = MissionFrame(lat0, lon0, 488.0)
+    tr = FlightTracker(3, frame, np.zeros(2), s.mission_config(), 20.0, settle_s=5.0)
+
+    def report(t: float, bearings_deg: list[float], radius: float = 50.0) -> None:
+        for k, b in enumerate(bearings_deg):
+            n, e = radius * math.cos(math.radians(b)), radius * math.sin(math.radians(b))
+            lat, lon, alt = frame.to_geodetic(n, e, -20.0)
+            tr.on_position(k + 1, t, lat, lon, alt, 20.0)
+            tr.on_heartbeat(k + 1, "OFFBOARD", True)
+
+    report(0.0, [0, 120, 240])
+    st0 = tr.evaluate()
+    assert st0.ok and st0.eta_d == pytest.approx(1.0, abs=1e-6) and not tr.done(st0)
+    report(4.0, [0, 120, 240])
+    assert not tr.done(tr.evaluate())
+    report(5.5, [0, 120, 240])
+    assert tr.done(tr.evaluate())
+    report(6.0, [0, 100, 240])  # a gap error resets the clock
+    st = tr.evaluate()
+    assert not st.ok and st.held_s == 0.0 and st.spacing_error_deg == pytest.approx(20, abs=0.1)
