@@ -147,13 +147,20 @@ def _fly_px4(base: int, speed: float, client: Client) -> dict[str, Any]:
     fs = c.wait_for("STATUSTEXT", lambda m: "Failsafe" in m.text, timeout_s=5)
     t_fail_wall = time.monotonic()
     c.wait_for("HEARTBEAT", lambda m: hb_mode(m) == "AUTO.LOITER", timeout_s=5)
-    t_fail_sim = min(
-        m.time_boot_ms * 1e-3
+    # Hold keeps the position where the failsafe struck: with the cruise line x(t) known
+    # exactly from the samples, the stopping point gives the switch time independently
+    # of when (wall clock) the mock got to send its next sample.
+    cruise = [
+        (m.time_boot_ms * 1e-3, m.x)
         for _, m in c.log
-        if m.get_type() == "LOCAL_POSITION_NED"
-        and m.time_boot_ms * 1e-3 > t_last_sim
-        and abs(m.vx - 2.0) > 1e-6
-    )
+        if m.get_type() == "LOCAL_POSITION_NED" and abs(m.vx - 2.0) < 1e-6
+    ]
+    (ta, xa), (tb, xb) = cruise[len(cruise) // 2], cruise[-1]
+    slope = (xb - xa) / (tb - ta)
+    x_at_last = xb + slope * (t_last_sim - tb)
+    c.poll(0.3)
+    x_stop = [m.x for _, m in c.log if m.get_type() == "LOCAL_POSITION_NED"][-1]
+    t_fail_sim = t_last_sim + (x_stop - x_at_last) / slope
     return {
         "loss_sim_s": t_fail_sim - t_last_sim,
         "loss_wall_s": t_fail_wall - t_last_wall,
@@ -177,8 +184,8 @@ def test_offboard_loss_and_trajectory_in_sim_time_at_speed_1_and_10(
         mock.stop()
     for speed, run in runs.items():
         # COM_OF_LOSS_T = 1 s of simulated time, whatever the speed.
-        # First 50 Hz sample after the switch: within 1.0 + 0.02 (+ the 0.01 s grid).
-        assert 1.0 <= run["loss_sim_s"] <= 1.035, (speed, run["loss_sim_s"])
+        # Switch on the first 0.01 s integration step after COM_OF_LOSS_T.
+        assert 0.995 <= run["loss_sim_s"] <= 1.015, (speed, run["loss_sim_s"])
         assert 0.8 / speed <= run["loss_wall_s"] <= 1.0 / speed + 0.4, (speed, run)
         assert "OFFBOARD" in run["modes"]
 
@@ -222,21 +229,32 @@ def test_ardupilot_ekf_wait_guided_takeoff_and_guid_timeout(
     assert c.command(400, 1).result == ACCEPTED
     assert c.command(22, 0, 0, 0, 0, 0, 0, 5.0).result == ACCEPTED
     c.wait_for("LOCAL_POSITION_NED", lambda m: -m.z > 4.999, timeout_s=10)
-    # Stream 1 m/s north for ~1 s of simulated time, then stop.
-    last = None
+    # Stream 1 m/s north for ~1 s of simulated time; the last setpoint goes with a
+    # TIMESYNC request, whose reply stamps it in simulated time.
+    sp = c.mav.set_position_target_local_ned_encode(
+        0, 1, 1, 1, 3527, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0)  # fmt: skip
+    first = None
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline:
-        c.send(c.mav.set_position_target_local_ned_encode(
-            0, 1, 1, 1, 3527, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+        c.send(sp)
         pos = c.wait_for("LOCAL_POSITION_NED", timeout_s=1)
-        if last is None:
-            last = pos.time_boot_ms
-        if pos.time_boot_ms - last > 1000:
+        first = pos.time_boot_ms if first is None else first
+        if pos.time_boot_ms - first > 1000:
             break
         c.poll(0.02)
-    t_stop = c.wait_for("LOCAL_POSITION_NED", timeout_s=1).time_boot_ms
+    c.send_raw(c.codec.encode(sp) + c.codec.encode(c.mav.timesync_encode(0, 77)))
+    t_last = c.wait_for("TIMESYNC", lambda m: m.ts1 == 77, timeout_s=2).tc1 * 1e-9
     stopped = c.wait_for("LOCAL_POSITION_NED", lambda m: m.vx == 0.0, timeout_s=5)
-    assert 2800 <= stopped.time_boot_ms - t_stop <= 3400  # GUID_TIMEOUT = 3 s simulated
+    cruise = [
+        (m.time_boot_ms * 1e-3, m.x)
+        for _, m in c.log
+        if m.get_type() == "LOCAL_POSITION_NED" and m.vx == pytest.approx(1.0)
+    ]
+    tb, xb = cruise[-1]
+    # At 1 m/s the distance flown after the last setpoint is the time it kept flying.
+    kept_flying_s = stopped.x - (xb + (t_last - tb))
+    assert 2.995 <= kept_flying_s <= 3.015  # GUID_TIMEOUT = 3 s simulated
+    assert stopped.time_boot_ms * 1e-3 >= t_last + 3.0
     hb = c.wait_for("HEARTBEAT", timeout_s=3)
     assert hb_mode(hb, APM) == "GUIDED"
 
