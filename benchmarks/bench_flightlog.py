@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_flightlog.py [--n 8] [--duration 400] [--rate 10]
 
 One "step" is what nf-bridge logs per GLOBAL_POSITION_INT it receives: the raw datagram
-in, the vehicle state (+ LocationFix), one guidance step (n-1 neighbours), one setpoint and
+in, the vehicle state (+ pose, LocationFix), one guidance step (n-1 neighbours), one setpoint and
 the raw setpoint datagram out. Each vehicle writes its own file (as with
 ``nf-bridge --log``); then the files are merged, read back and analysed as
 ``nf-sitl fly`` / ``nf-log analyze`` do. Real nf_step calls produce the guidance records.
@@ -113,7 +113,7 @@ def main() -> None:
           f"python {platform.python_version()}, {os.cpu_count()} cpus")  # fmt: skip
     print(
         f"writer: {1e6 * log_s / n_steps:.0f} us per bridge step "
-        "(raw in, state, LocationFix, guidance, setpoint, raw out), "
+        "(raw in, state, pose, LocationFix, guidance, setpoint, raw out), "
         f"{1e2 * log_s / n_steps * args.rate:.2f} % of one core per vehicle at {args.rate:g} Hz"
     )
     print(
