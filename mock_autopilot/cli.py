@@ -43,6 +43,16 @@ def _param(text: str) -> tuple[str, float]:
         raise ConfigError("param", text, "value is not a number") from None
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Show defaults, except where the help already explains them or there is none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if action.default in (None, [], False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="mock-autopilot",
@@ -53,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
             "whoever talks to it there. All times (time_boot_ms, timeouts, telemetry "
             "rates) are simulated time, which runs SPEED times faster than the wall clock."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     g = p.add_argument_group("vehicles and ports")
     g.add_argument(
