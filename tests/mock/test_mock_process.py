@@ -106,6 +106,15 @@ def test_acks_are_fast_and_garbage_does_not_disturb(mock_process: Any, client_fa
         assert ack.target_system == 255
     c.send(c.mav.param_request_read_encode(1, 1, b"MIS_TAKEOFF_ALT", -1))
     assert c.wait_for("PARAM_VALUE", timeout_s=0.5).param_value == pytest.approx(2.5)
+    c.send(c.mav.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", 7.5, 9))
+    echo = c.wait_for("PARAM_VALUE", lambda m: m.param_id == "MIS_TAKEOFF_ALT", timeout_s=0.5)
+    assert echo.param_value == pytest.approx(7.5)
+    # SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED at 10 Hz of simulated time.
+    assert c.command(511, 32, 100_000).result == ACCEPTED
+    c.poll(0.2)
+    stamps = [m.time_boot_ms for m in c.poll(2.0) if m.get_type() == "LOCAL_POSITION_NED"]
+    span_s = (stamps[-1] - stamps[0]) * 1e-3
+    assert (len(stamps) - 1) / span_s == pytest.approx(10.0, rel=0.05)
 
 
 def _fly_px4(base: int, speed: float, client: Client) -> dict[str, Any]:
