@@ -22,6 +22,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw  # noq
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 
 SPEED = 2.0
+TAKEOFF_ALT_M = 3.0
 V_N, V_E = 2.0, 1.0
 
 
@@ -71,15 +72,22 @@ async def fly(base: int, gcs_port: int) -> Recorder:
         pos = await tel.position()
         assert abs(pos.latitude_deg - 47.397742) < 1e-5
 
+        assert await action.get_takeoff_altitude() == pytest.approx(2.5)  # MIS_TAKEOFF_ALT
+        await action.set_takeoff_altitude(TAKEOFF_ALT_M)
+        assert await action.get_takeoff_altitude() == pytest.approx(TAKEOFF_ALT_M)
         await action.arm()
         await until(tel.armed, 5.0, "armed")
         await action.takeoff()
 
+        async def hold_mode() -> bool:
+            return bool((await tel.flight_mode()).name == "HOLD")
+
         async def at_altitude() -> bool:
             p = await tel.position()
-            return bool(await tel.in_air()) and p.relative_altitude_m > 2.3
+            return bool(await tel.in_air()) and p.relative_altitude_m > TAKEOFF_ALT_M - 0.05
 
         await until(at_altitude, 15.0, "takeoff to MIS_TAKEOFF_ALT")
+        await until(hold_mode, 5.0, "HOLD after takeoff")
 
         await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         await offboard.start()
@@ -93,9 +101,6 @@ async def fly(base: int, gcs_port: int) -> Recorder:
         await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
         await asyncio.sleep(0.3)
         await offboard.stop()
-
-        async def hold_mode() -> bool:
-            return bool((await tel.flight_mode()).name == "HOLD")
 
         await until(hold_mode, 3.0, "HOLD after Offboard.stop()")
 
@@ -127,6 +132,8 @@ def test_mavsdk_discovers_and_flies_px4_mock(mock_process: Any) -> None:
     px4 = AUTOPILOTS["px4"]
     modes = [px4.heartbeat_mode(m) for m in rec.msgs if m.get_type() == "HEARTBEAT"]
     assert "OFFBOARD" in modes and "AUTO.TAKEOFF" in modes and "AUTO.LAND" in modes
+    top = max(-m.z for m in rec.msgs if m.get_type() == "LOCAL_POSITION_NED")
+    assert top == pytest.approx(TAKEOFF_ALT_M, abs=0.01)  # set through MAVSDK's param client
 
     # Simulated interval during which the echoed setpoint was (V_N, V_E).
     t_cmd = [
