@@ -228,6 +228,9 @@ class Vehicle:
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
             "SET_MODE": self._on_set_mode_msg,
+            "PING": self._on_ping,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_COUNT": self._on_mission_upload,
         }
 
     # ------------------------------------------------------------------ public API
@@ -784,6 +787,35 @@ class Vehicle:
         if msg.tc1 == 0:
             now_ns = round((now_s - self.boot_s) * 1e9)
             self._outbox.append(mavlink2.MAVLink_timesync_message(now_ns, msg.ts1))
+
+    def _on_ping(self, msg: Msg, now_s: float) -> None:
+        if msg.target_system == 0 and msg.target_component == 0:
+            self._outbox.append(
+                mavlink2.MAVLink_ping_message(
+                    msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
+
+    def _on_mission_request_list(self, msg: Msg, now_s: float) -> None:
+        # No mission storage: an empty plan, so ground stations finish their download.
+        if self._for_us(msg.target_system, msg.target_component):
+            self._outbox.append(
+                mavlink2.MAVLink_mission_count_message(
+                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+                )
+            )
+
+    def _on_mission_upload(self, msg: Msg, now_s: float) -> None:
+        if self._for_us(msg.target_system, msg.target_component):
+            self._say(SEV_WARNING, "Missions not supported by the mock")
+            self._outbox.append(
+                mavlink2.MAVLink_mission_ack_message(
+                    msg.get_srcSystem(),
+                    msg.get_srcComponent(),
+                    mavlink2.MAV_MISSION_UNSUPPORTED,
+                    msg.mission_type,
+                )
+            )
 
     # ------------------------------------------------------------------ outbound
     def _say(self, severity: int, text: str) -> None:

@@ -321,3 +321,13 @@ def test_return_to_launch_flies_home_and_lands() -> None:
     s = sim.vehicle.state
     assert math.hypot(s.north_m, s.east_m) < 0.6 and s.on_ground
     assert not sim.vehicle.armed
+
+
+def test_ping_and_empty_mission_for_ground_stations() -> None:
+    sim = CoreSim()
+    (pong,) = sim.send(sim.mav.ping_encode(123456, 7, 0, 0))
+    assert (pong.time_usec, pong.seq, pong.target_system) == (123456, 7, 255)
+    (count,) = sim.send(sim.mav.mission_request_list_encode(1, 1, 0))
+    assert count.count == 0 and count.target_system == 255
+    replies = sim.send(sim.mav.mission_count_encode(1, 1, 3, 0))
+    assert [r.type for r in replies if r.get_type() == "MISSION_ACK"] == [3]  # UNSUPPORTED
