@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
 import select
@@ -27,7 +28,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -44,9 +44,12 @@ SETPOINT_MSGID = 84
 
 
 class Relay:
-    """One thread relaying N links; records setpoint arrival times per link."""
+    """One child process relaying N links; records setpoint arrival times per link.
 
-    def __init__(self, base_port: int, n: int) -> None:
+    A process of its own, so that the judge's work in this one never delays a setpoint.
+    """
+
+    def __init__(self, base_port: int, n: int, out: Path) -> None:
         self.pairs = []
         self.times: list[list[float]] = [[] for _ in range(n)]
         self.bridge_ports = []
@@ -59,9 +62,13 @@ class Relay:
             self.bridge_ports.append(port)
             self.pairs.append((a, b, ("127.0.0.1", port), ("127.0.0.1", base_port + 40 + i)))
         self.codecs = [MavlinkCodec(250, 191) for _ in range(n)]
-        self._stop = False
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
+        self.out = out
+        self._stop = multiprocessing.get_context("fork").Event()
+        self.proc = multiprocessing.get_context("fork").Process(target=self._run, daemon=True)
+        self.proc.start()
+        for a, b, _, _ in self.pairs:  # the child owns them now
+            a.close()
+            b.close()
 
     def _run(self) -> None:
         lookup = {}
@@ -69,7 +76,7 @@ class Relay:
             lookup[a] = (i, b, bridge, False)
             lookup[b] = (i, a, vehicle, True)
         socks = list(lookup)
-        while not self._stop:
+        while not self._stop.is_set():
             ready, _, _ = select.select(socks, [], [], 0.2)
             now = time.monotonic()
             for s in ready:
@@ -80,10 +87,12 @@ class Relay:
                         if msg.get_msgId() == SETPOINT_MSGID:
                             self.times[i].append(now)
                 out.sendto(data, dest)
+        self.out.write_text(json.dumps(self.times))
 
-    def close(self) -> None:
-        self._stop = True
-        self.thread.join(2)
+    def close(self) -> list[list[float]]:
+        self._stop.set()
+        self.proc.join(5)
+        return list(json.loads(self.out.read_text()))
 
 
 def main() -> None:
@@ -96,7 +105,8 @@ def main() -> None:
     n = args.vehicles
     tmp = Path(tempfile.mkdtemp(prefix="bench_offboard_"))
     base = free_base_port(n)
-    relay = Relay(base, n)
+    relay = Relay(base, n, tmp / "setpoint_times.json")
+    load_start = os.getloadavg()
     gcs = GcsListener()
     mission = default_mission(n)
     peers = [free_udp_port() for _ in range(n)]
@@ -152,7 +162,7 @@ def main() -> None:
                 proc.kill()
         procs[0].terminate()
         procs[0].wait(5)
-        relay.close()
+        times = relay.close()
         gcs.close()
         mock_err.close()
     if t_control is None:
@@ -160,12 +170,15 @@ def main() -> None:
     t_end = t_start + args.duration
     intervals = []
     rates = []
-    for ts in relay.times:
+    worst: list[tuple[float, int, float]] = []
+    for i, ts in enumerate(times):
         w = np.array([t for t in ts if t_control <= t <= t_end])
         if len(w) > 1:
             intervals.append(np.diff(w))
             rates.append((len(w) - 1) / (w[-1] - w[0]))
-    iv = np.concatenate(intervals) * 1000.0
+            k = int(np.argmax(np.diff(w)))
+            worst.append((round(float(w[k] - t_control), 1), i + 1, round(float(np.diff(w)[k]), 3)))
+    iv = np.concatenate(intervals) * 1000.0 if intervals else np.zeros(1)
     mock_text = (tmp / "mock.log").read_text(errors="replace")
     lost = mock_text.count("offboard lost")
     f = mission.frame
@@ -180,6 +193,7 @@ def main() -> None:
             "vehicles": n, "personality": args.personality, "speed": args.speed,
             "duration_wall_s": args.duration, "measured_s": round(t_end - t_control, 1),
             "cpus": os.cpu_count(), "python": platform.python_version(),
+            "load_avg_1min_start_end": [round(load_start[0], 2), round(os.getloadavg()[0], 2)],
         },
         "setpoint_rate_hz_per_vehicle": [round(r, 2) for r in rates],
         "interval_ms": {
@@ -190,6 +204,9 @@ def main() -> None:
             "over_100ms": int((iv > 100).sum()),
             "over_1000ms": int((iv > 1000).sum()),
         },
+        "largest_gap_per_vehicle_s_after_t_s": [
+            {"sysid": v, "gap_s": g, "at_s": t} for t, v, g in worst
+        ],
         "offboard_lost_reported_by_mock": lost,
         "left_offboard_seen_on_gcs": mode_losses,
         "final_metrics": metrics,

@@ -99,7 +99,7 @@ class BridgeConfig:
     resume_after_link_loss: bool = False
     geofence_radius_m: float = 1000.0
     climb_speed_m_s: float = 2.0
-    altitude_gain_1_s: float = 0.8
+    altitude_gain_1_s: float = 0.5
     altitude_tolerance_m: float = 1.0
     startup_timeout_s: float = 180.0
 

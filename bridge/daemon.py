@@ -262,6 +262,11 @@ class Daemon:
     def _on_ekf(self, msg: Any) -> None:
         self.ekf_flags = int(msg.flags)
 
+    def _on_statustext(self, msg: Any) -> None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
+        level = "warning" if int(msg.severity) <= 4 else "info"
+        self.event(level, f"autopilot: {text.rstrip(chr(0))}")
+
     def _on_system_time(self, msg: Any) -> None:
         self._stamp(msg)
 
@@ -373,8 +378,10 @@ class Daemon:
             return None
         if kind is SetpointKind.ZERO:
             return np.zeros(3), self._yaw()
-        verdict = self.safety.verdict
-        if kind is SetpointKind.CLIMB or verdict is Verdict.STALE or self.own_ne_m is None:
+        if self.safety.verdict is Verdict.STALE or self.own_ne_m is None:
+            # Not even the altitude hold: closing a loop on an old altitude oscillates.
+            return np.zeros(3), self._yaw()
+        if kind is SetpointKind.CLIMB:
             return np.array([0.0, 0.0, self._vz()]), self._yaw()
         nb = self.peers.positions_ne_m()
         n_team = len(nb) + 1
@@ -584,6 +591,7 @@ class Daemon:
         d.on("GLOBAL_POSITION_INT", self._on_gpi)
         d.on("EKF_STATUS_REPORT", self._on_ekf)
         d.on("SYSTEM_TIME", self._on_system_time)
+        d.on("STATUSTEXT", self._on_statustext)
         if self.cfg.log_path is not None:
             from bridge.flightlog import FlightLogWriter
 

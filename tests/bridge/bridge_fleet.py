@@ -172,9 +172,11 @@ class Fleet:
     mission: Mission | None = None
     tmp: Path | None = None
     # At --speed 10 a 100 ms scheduling stall of any process on a loaded 2-core machine is
-    # 1 s of simulated time: PX4's 1 s offboard-loss timeout and our 3 s link timeout would
-    # trip on CPU contention, not on a bug. The tests widen both (5 s and 10 s simulated);
-    # test_link_loss_and_return still sees the failsafe act.
+    # 1 s of simulated time; stalls of 0.5 s wall were seen with the load average at 7.
+    # PX4's 1 s offboard-loss timeout, our 3 s link timeout and 2 s peer timeout would trip
+    # on CPU contention, not on a bug. The tests give each 1-2 s of wall time (10, 20 and
+    # 10 s simulated); test_link_loss_and_return still sees the failsafe act. Real-time
+    # behaviour with the defaults is what benchmarks/bench_offboard_rate.py measures.
     mock_args: list[str] = field(default_factory=lambda: ["--telemetry-hz", "5"])
     procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
     base_port: int = 0
@@ -200,7 +202,7 @@ class Fleet:
             "--gcs-port", str(self.gcs.port), "--speed", str(self.speed), *self.mock_args,
         ]  # fmt: skip
         if self.personality == "px4":
-            argv += ["--param", "COM_OF_LOSS_T=5"]
+            argv += ["--param", "COM_OF_LOSS_T=10"]
         self.procs["mock"] = subprocess.Popen(
             argv, stdout=self._out("mock"), stderr=subprocess.STDOUT
         )
@@ -227,7 +229,8 @@ class Fleet:
             "--collision-radius", str(m.collision_radius_m), "--max-speed", str(m.max_speed_m_s),
             *peers,
             "--time-scale", str(self.speed), "--position-rate", "5",
-            "--position-timeout", "1.5", "--link-timeout", "10", "--vehicle", str(i), "-v",
+            "--position-timeout", "3", "--link-timeout", "20", "--peer-timeout", "10",
+            "--resend-rate", "12", "--vehicle", str(i), "-v",
             *extra,
         ]  # fmt: skip
 

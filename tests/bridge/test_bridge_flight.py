@@ -49,7 +49,8 @@ def test_team_of_five_converges(
     ids = [1, 2, 3, 4, 5]
     m = wait_for(lambda: f.converged(ids), 90, "convergence", poll_s=0.2)
     assert m["eta_d"] >= 0.999 and m["radial_error"] <= 0.01 and m["spacing_error_deg"] <= 1.0
-    assert f.min_distance_over_run_m(ids) > f.mission.collision_radius_m  # type: ignore[union-attr]
+    closest = f.min_distance_over_run_m(ids)
+    assert closest > f.mission.collision_radius_m, (closest, f.tmp)  # type: ignore[union-attr]
     for i in range(5):
         t0 = time.monotonic()
         assert f.stop(f"bridge{i}", signal.SIGINT) == 0, f.log(f"bridge{i}")[-2000:]
@@ -186,12 +187,12 @@ def test_stale_own_position_commands_zero_velocity(
         wait_for(lambda: in_control(f, 1, "px4"), 40, "control")
         wait_for(lambda: moving(proxy.setpoints[-3:]), 5, "moving")
         proxy.drop_to_bridge = {33}  # GLOBAL_POSITION_INT
-        t0 = time.monotonic()
         wait_for(lambda: "stale_position" in f.log("bridge0"), 5, "stale event")
-        time.sleep(0.5)
+        t0 = time.monotonic()
+        time.sleep(0.6)
         t1 = time.monotonic()
         proxy.drop_to_bridge = set()
-        window = [s for s in proxy.setpoints_between(t0 + 0.25, t1)]
+        window = proxy.setpoints_between(t0 + 0.05, t1)
         assert len(window) >= 5, "setpoints must keep flowing (offboard watchdog)"
         assert all(s[1] == 0 and s[2] == 0 for s in window), window[:5]
         assert f.gcs.mode(1, "px4") == "OFFBOARD"
