@@ -23,6 +23,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import asyncio
 import itertools
 import os
 import random
@@ -104,6 +105,22 @@ def percentile(xs: list[float], q: float) -> float:
     return xs[k]
 
 
+def baseline_lateness_ms(duration_s: float) -> list[float]:
+    """Wake-up lateness (ms) of an empty asyncio loop sleeping to 50 Hz deadlines."""
+
+    async def run() -> list[float]:
+        late = []
+        nxt = time.monotonic()
+        end = nxt + duration_s
+        while time.monotonic() < end:
+            nxt += 0.02
+            await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+            late.append((time.monotonic() - nxt) * 1e3)
+        return late
+
+    return asyncio.run(run())
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, default=32)
@@ -112,8 +129,16 @@ def main() -> int:
     ap.add_argument("--speed", type=float, default=1.0)
     ap.add_argument("--personality", default="px4")
     ap.add_argument("--gcs-port", type=int, default=0, help="passed to the mock (0 = off)")
+    ap.add_argument(
+        "--baseline-s",
+        type=float,
+        default=10.0,
+        help="first measure how late an empty asyncio loop wakes for 50 Hz deadlines on "
+        "this machine, for this long (0 = skip)",
+    )
     args = ap.parse_args()
 
+    base_late = baseline_lateness_ms(args.baseline_s) if args.baseline_s > 0 else []
     n = args.vehicles
     base = free_base(n)
     socks = []
@@ -191,6 +216,10 @@ def main() -> int:
           f"{WARMUP_S:g} s warm-up, gcs-port {args.gcs_port}")  # fmt: skip
     print(f"machine: {os.cpu_count()} cores, load average before {load_before[0]:.2f}, "
           f"after {load_after[0]:.2f} (1-min)")  # fmt: skip
+    if base_late:
+        print(f"baseline: an empty asyncio loop waking at 50 Hz is late by p50 "
+              f"{percentile(base_late, 50):.2f} ms, p99 {percentile(base_late, 99):.2f} ms, "
+              f"max {max(base_late):.2f} ms ({args.baseline_s:g} s, just before)")  # fmt: skip
     print(f"mock CPU: {cpu * 100:.0f}% of one core")
     print(f"sim/wall: min {min(ratios):.4f}, mean {sum(ratios) / n:.4f}")
     print(f"delivered LOCAL_POSITION_NED: min {min(delivered):.4f}, mean {sum(delivered) / n:.4f}")

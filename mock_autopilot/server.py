@@ -16,7 +16,6 @@ its own codec (parser buffer, outgoing sequence numbers).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import errno
 import logging
 import signal
@@ -211,11 +210,9 @@ class MockServer:
             wait = self.tick()
             if end is not None and self.now_s() >= end:
                 break
-            if wait > 0.0:
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), timeout=wait)
-            else:
-                await asyncio.sleep(0)
+            # A plain sleep (<= MAX_SLEEP_S) is cheaper than waiting on the event with a
+            # timeout, and still notices a stop request within 50 ms.
+            await asyncio.sleep(wait)
 
 
 def signing_timestamp_10us(unix_s: float) -> int:
