@@ -34,6 +34,7 @@ from bridge.flightlog.analysis import analyze_log, json_safe
 from bridge.flightlog.merge import merge
 from bridge.flightlog.plot import plot_analysis
 from bridge.flightlog.reader import read_log
+from bridge.flightlog.writer import FlightLogWriter
 from bridge.frames import MissionFrame
 from bridge.mavlink.autopilots import autopilot_for_heartbeat, is_armed
 from bridge.mavlink.codec import MavlinkCodec
@@ -191,6 +192,7 @@ async def fly(
     run_dir: Path,
     verbose: bool,
     show: TextIO,
+    journal: FlightLogWriter,
 ) -> FlightOutcome:
     loop = asyncio.get_running_loop()
     stop_requested = asyncio.Event()
@@ -202,8 +204,17 @@ async def fly(
         await sup.start(plan.mock)
         for spec in plan.bridges:
             await sup.start(spec)
+        journal.event(
+            0.0, "info", None, f"harness: started the mock and {len(plan.bridges)} bridges"
+        )
         outcome = await _watch(
             sup, tracker, scenario, show, show.isatty() and not verbose, stop_requested
+        )
+        journal.event(
+            outcome.sim_time_s,
+            "info" if outcome.criteria_held else "warning",
+            None,
+            f"harness: {outcome.reason} at {outcome.sim_time_s:.1f} s; stopping",
         )
     finally:
         # Bridges first (they run their end action), then the autopilot.
@@ -213,6 +224,26 @@ async def fly(
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
     return outcome
+
+
+def flight_mission(scenario: Scenario) -> dict[str, Any]:
+    """The harness's mission record: the whole scenario, merged into the flight log
+    beside the bridges' own (which know only their vehicle)."""
+    cfg = scenario.mission_config()
+    return {
+        "scenario": scenario.name,
+        "n": scenario.n,
+        "personality": scenario.sim.personality,
+        "speed": scenario.sim.speed,
+        "radius_m": cfg.radius_m,
+        "collision_radius_m": cfg.collision_radius_m,
+        "max_speed_m_s": cfg.max_speed_m_s,
+        "target_lat_lon_deg": list(scenario.mission["target"]),
+        "altitude_m": scenario.mission.get("altitude_m"),
+        "home_lla": list(scenario.sim.home),
+        "settle_s": scenario.settle_s,
+        "duration_s": scenario.duration_s,
+    }
 
 
 def summarize_flight(
@@ -307,14 +338,20 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             settle_s=scenario.settle_s,
         )
         show = sys.stderr
-        outcome = asyncio.run(fly(scenario, plan, gcs_sock, tracker, run_dir, args.verbose, show))
+        journal_path = run_dir / "harness.mcap"
+        with FlightLogWriter(
+            journal_path, mission=flight_mission(scenario), start_unix_ns=start_unix_ns
+        ) as journal:
+            outcome = asyncio.run(
+                fly(scenario, plan, gcs_sock, tracker, run_dir, args.verbose, show, journal)
+            )
     finally:
         gcs_sock.close()
 
     missing = [p for p in plan.vehicle_logs if not p.exists()]
     if missing:
         raise BridgeError(f"no flight log from {', '.join(map(str, missing))} (see {run_dir})")
-    merge(plan.vehicle_logs, log_path)
+    merge([*plan.vehicle_logs, journal_path], log_path)
     summary = summarize_flight(scenario, outcome, log_path, log_path.with_suffix(".png"))
     if args.json:
         print(json.dumps(summary), file=out)

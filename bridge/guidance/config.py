@@ -54,6 +54,7 @@ class MissionConfig:
     sensing_radius_m: float = 15.0
     k: float = 2.0
     kappa: float = 1.0
+    spacing_power: float = 3.0
     tau_s: float = 1.0
     b1: float = 0.1
     sigma0_m2: float = 1.0
@@ -78,6 +79,12 @@ class MissionConfig:
                 raise ConfigError(name, getattr(self, name), "must be > 0")
         if self.kappa < 0:
             raise ConfigError("kappa", self.kappa, "must be >= 0 (0 disables the spacing term)")
+        if self.spacing_power not in (2.0, 3.0):
+            raise ConfigError(
+                "spacing_power",
+                self.spacing_power,
+                "must be 2 or 3 (the one-sided hinge ((d_N^2 - d^2) / d_N^2)^p)",
+            )
         if self.k <= 1:
             raise ConfigError("k", self.k, "must be > 1", "the usual choice is 2")
         if self.sensing_radius_m <= self.collision_radius_m:

@@ -108,7 +108,8 @@ def field(
             h = np.where(valid, dn - np.sqrt(dist2), 0.0)
         else:
             u = np.where(valid & (u > 0.0), u, 0.0)
-            s, ds_du = u**3, 3.0 * u**2
+            p = cfg.spacing_power
+            s, ds_du = u**p, p * u ** (p - 1)
             h = np.where(valid, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
         gamma = gamma + cfg.kappa * s.sum(axis=-1)
         # du/dq_i = -2 (q_i - q_j) / d_N^2

@@ -33,10 +33,14 @@ def phi_of_vehicle(q: np.ndarray, i: int, cfg: MissionConfig = CFG) -> float:
 
 
 @settings(max_examples=200)
-@given(st.integers(1, 8).flatmap(lambda n: arrays(np.float64, (n, 2), elements=coords)))
-def test_analytic_gradient_equals_central_differences(q: np.ndarray) -> None:
+@given(
+    st.integers(1, 8).flatmap(lambda n: arrays(np.float64, (n, 2), elements=coords)),
+    st.sampled_from([2.0, 3.0]),
+)
+def test_analytic_gradient_equals_central_differences(q: np.ndarray, power: float) -> None:
     assume(len(q) == 1 or separated(q, 0.5))
-    f = team_field(q, np.zeros(2), CFG)
+    cfg = MissionConfig(spacing_power=power)
+    f = team_field(q, np.zeros(2), cfg)
     h = 1e-4
     for i in range(len(q)):
         numeric = np.zeros(2)
@@ -44,7 +48,7 @@ def test_analytic_gradient_equals_central_differences(q: np.ndarray) -> None:
             plus, minus = q.copy(), q.copy()
             plus[i, axis] += h
             minus[i, axis] -= h
-            numeric[axis] = (phi_of_vehicle(plus, i) - phi_of_vehicle(minus, i)) / (2 * h)
+            numeric[axis] = (phi_of_vehicle(plus, i, cfg) - phi_of_vehicle(minus, i, cfg)) / (2 * h)
         scale = max(1e-9, float(np.max(np.abs(numeric))))
         np.testing.assert_allclose(f.grad_phi[i], numeric, rtol=1e-4, atol=1e-4 * scale + 1e-11)
 
