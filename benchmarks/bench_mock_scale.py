@@ -13,7 +13,9 @@ Prints, with the setup (cores, load average, mock CPU time):
   this is what drops when the event loop cannot keep up;
 * interval p50/p99/max between consecutive LOCAL_POSITION_NED of a vehicle (wall ms,
   from the kernel's receive timestamps), pooled over vehicles, and the worst
-  per-vehicle p99.
+  per-vehicle p99 (the target);
+* the same intervals as the mock sent them (steps of time_boot_ms / speed), which leave
+  out delays between the mock's sendto and the receiving socket.
 
 Usage::
 
@@ -197,7 +199,7 @@ def main() -> int:
         for s in socks:
             s.close()
 
-    ratios, delivered, intervals, p99s = [], [], [], []
+    ratios, delivered, intervals, p99s, sent_iv = [], [], [], [], []
     for arr in arrivals:
         if len(arr) < 2:
             ratios.append(0.0)
@@ -210,6 +212,9 @@ def main() -> int:
         iv = [(b[0] - a[0]) * 1e3 for a, b in itertools.pairwise(arr)]
         intervals += iv
         p99s.append(percentile(iv, 99))
+        # Send-side view: time_boot_ms is the mock's clock at the tick that built the
+        # message, i.e. (wall - wall0) * speed, so its steps are the mock's send intervals.
+        sent_iv += [(b[1] - a[1]) / args.speed for a, b in itertools.pairwise(arr)]
     cpu = (cpu1 - (cpu0 or 0.0)) / args.duration
     print(f"setup: {n} vehicles ({args.personality}), LOCAL_POSITION_NED+GLOBAL_POSITION_INT at "
           f"{args.telemetry_hz:g} Hz, speed {args.speed:g}, {args.duration:g} s measured after "
@@ -226,6 +231,8 @@ def main() -> int:
     print(f"interval ms (pooled): p50 {percentile(intervals, 50):.2f}, "
           f"p99 {percentile(intervals, 99):.2f}, max {max(intervals):.2f}; "
           f"worst per-vehicle p99 {max(p99s):.2f}")  # fmt: skip
+    print(f"interval ms at the sender (time_boot_ms steps): p50 {percentile(sent_iv, 50):.2f}, "
+          f"p99 {percentile(sent_iv, 99):.2f}, max {max(sent_iv):.2f}")  # fmt: skip
     ok = min(ratios) >= 0.99 and max(p99s) <= 25.0
     print(f"target (sim/wall >= 0.99, p99 <= 25 ms): {'met' if ok else 'NOT met'}")
     return 0
