@@ -6,6 +6,7 @@ OS (port 0) or are probed free, so parallel test runs do not collide.
 
 from __future__ import annotations
 
+import math
 import random
 import socket
 import subprocess
@@ -70,6 +71,7 @@ class Sample:
     lat_deg: float
     lon_deg: float
     rel_alt_m: float
+    speed_m_s: float = 0.0  # horizontal ground speed
 
 
 class GcsListener:
@@ -104,7 +106,7 @@ class GcsListener:
                     if kind == "GLOBAL_POSITION_INT" and msg.lat != 0:
                         self.samples.setdefault(sysid, []).append(
                             Sample(msg.time_boot_ms / 1000.0, msg.lat * 1e-7, msg.lon * 1e-7,
-                                   msg.relative_alt / 1000.0)
+                                   msg.relative_alt / 1000.0, math.hypot(msg.vx, msg.vy) / 100)
                         )  # fmt: skip
                     elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                         self.modes[sysid] = (int(msg.base_mode), int(msg.custom_mode))
@@ -289,6 +291,11 @@ class Fleet:
             others = [p for k, p in cur.items() if k != s]
             best = min(best, float(min(np.hypot(*(cur[s] - p)) for p in others)))
         return best
+
+    def max_speed_over_run_m_s(self, sysids: list[int]) -> float:
+        assert self.gcs is not None
+        with self.gcs.lock:
+            return max(smp.speed_m_s for s in sysids for smp in self.gcs.samples.get(s, []))
 
     def alive(self, name: str) -> bool:
         return self.procs[name].poll() is None

@@ -51,6 +51,8 @@ def test_team_of_five_converges(
     assert m["eta_d"] >= 0.999 and m["radial_error"] <= 0.01 and m["spacing_error_deg"] <= 1.0
     closest = f.min_distance_over_run_m(ids)
     assert closest > f.mission.collision_radius_m, (closest, f.tmp)  # type: ignore[union-attr]
+    # The speed limit holds on the vehicles (cm/s rounding of GLOBAL_POSITION_INT).
+    assert f.max_speed_over_run_m_s(ids) <= f.mission.max_speed_m_s + 0.05  # type: ignore[union-attr]
     for i in range(5):
         t0 = time.monotonic()
         assert f.stop(f"bridge{i}", signal.SIGINT) == 0, f.log(f"bridge{i}")[-2000:]
@@ -193,7 +195,10 @@ def test_stale_own_position_commands_zero_velocity(
         t1 = time.monotonic()
         proxy.drop_to_bridge = set()
         window = proxy.setpoints_between(t0 + 0.05, t1)
-        assert len(window) >= 5, "setpoints must keep flowing (offboard watchdog)"
+        # Setpoints keep flowing for the offboard watchdog (the bridge aims at 12 Hz
+        # simulated here; the benchmark measures the rate, this only catches a stop).
+        sim_rate_hz = len(window) / ((t1 - t0 - 0.05) * f.speed)
+        assert sim_rate_hz >= 6.0, (len(window), sim_rate_hz)
         assert all(s[1] == 0 and s[2] == 0 for s in window), window[:5]
         assert f.gcs.mode(1, "px4") == "OFFBOARD"
         wait_for(
