@@ -1,0 +1,56 @@
+"""The shared per-peer codec (bridge/mavlink/codec.py) and autopilot helpers."""
+
+from __future__ import annotations
+
+import math
+
+from mock_helpers import CoreSim
+
+from bridge.mavlink.autopilots import AUTOPILOTS, is_armed
+from bridge.mavlink.codec import MavlinkCodec, is_mavlink2
+
+
+def test_round_trip_sequence_numbers_and_multi_frame_datagrams() -> None:
+    a, b = MavlinkCodec(7, 1), MavlinkCodec(255, 190)
+    frames = [a.encode(a.mav.heartbeat_encode(2, 12, 129, 393216, 4, 3)) for _ in range(3)]
+    msgs = b.parse_buffer(b"".join(frames))
+    assert [m.get_seq() for m in msgs] == [0, 1, 2]
+    assert all(is_mavlink2(m) and m.get_srcSystem() == 7 for m in msgs)
+    assert is_armed(msgs[0].base_mode)
+    assert AUTOPILOTS["px4"].heartbeat_mode(msgs[0]) == "OFFBOARD"
+
+
+def test_partial_frame_does_not_swallow_the_next_datagram() -> None:
+    a, b = MavlinkCodec(7, 1), MavlinkCodec(255, 190)
+    good = a.encode(a.mav.heartbeat_encode(2, 12, 0, 0, 3, 3))
+    assert len(b.parse_buffer(good + good[:6])) == 1  # trailing partial frame dropped
+    assert len(b.parse_buffer(good)) == 1  # ...so the next datagram decodes
+    stream = MavlinkCodec(255, 190, datagram=False)  # byte streams keep partial frames
+    assert stream.parse_buffer(good[:6]) == []
+    assert len(stream.parse_buffer(good[6:])) == 1
+
+
+def test_mavlink1_can_be_refused() -> None:
+    a = MavlinkCodec(7, 1)
+    v1 = a.mav.heartbeat_encode(2, 12, 0, 0, 3, 3).pack(a.mav, force_mavlink1=True)
+    assert len(MavlinkCodec(255, 190).parse_buffer(v1)) == 1
+    strict = MavlinkCodec(255, 190, accept_mavlink1=False)
+    assert strict.parse_buffer(v1) == [] and strict.rx_errors == 1
+
+
+def test_set_mode_command_helper_is_understood_by_the_mock() -> None:
+    for personality, mode in [("px4", "AUTO.LOITER"), ("ardupilot", "LAND")]:
+        sim = CoreSim(personality, ekf_init_s=0.0)
+        sim.run(0.1)
+        ap = sim.vehicle.ap
+        replies = sim.send(ap.set_mode_command(sim.mav, mode, target_system=1))
+        assert [r.result for r in replies if r.get_type() == "COMMAND_ACK"] == [0]
+        assert sim.vehicle.mode == mode
+
+
+def test_timesync_answers_with_simulated_time() -> None:
+    sim = CoreSim()
+    sim.run(2.5)
+    (reply,) = sim.send(sim.mav.timesync_encode(0, 99))
+    assert reply.ts1 == 99 and math.isclose(reply.tc1 * 1e-9, 2.5, abs_tol=1e-6)
+    assert sim.send(sim.mav.timesync_encode(5, 99)) == []  # a reply to someone: ignored
