@@ -28,13 +28,13 @@ Behaviour reproduced (see docs/mock_autopilot.md for the full table):
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
+import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
-
-import numpy as np
 
 from bridge.mavlink.autopilots import (
     MAV_FRAME_BODY_NED,
@@ -207,7 +207,6 @@ class Vehicle:
         self._rtl_phase = ""
         self._warned: set[str] = set()
         self._guided_zeroed = False
-        self._rng = np.random.default_rng([cfg.seed, cfg.instance])
         self._geo = NedToGeodetic(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
         self.ekf_init_s = (
             cfg.ekf_init_s if cfg.ekf_init_s is not None else self.p.ekf_init_default_s
@@ -826,11 +825,21 @@ class Vehicle:
         return out
 
     def _noise(self) -> tuple[float, float, float]:
+        """Gaussian position noise as a pure function of (seed, instance, time_boot_ms).
+
+        Counter-based rather than a stream of draws, so a report at a given simulated
+        time carries the same noise at any --speed and however the ticks fell.
+        """
         sigma = self.cfg.pos_noise_m
         if sigma <= 0.0:
             return (0.0, 0.0, 0.0)
-        n = self._rng.normal(0.0, sigma, 3)
-        return (float(n[0]), float(n[1]), float(n[2]))
+        key = f"{self.cfg.seed}/{self.cfg.instance}/{self.time_boot_ms}".encode()
+        u = struct.unpack("<4I", hashlib.blake2b(key, digest_size=16).digest())
+        u1, u2, u3, u4 = ((x + 0.5) / 4294967296.0 for x in u)  # in (0, 1)
+        r1 = sigma * math.sqrt(-2.0 * math.log(u1))
+        r2 = sigma * math.sqrt(-2.0 * math.log(u3))
+        return (r1 * math.cos(2 * math.pi * u2), r1 * math.sin(2 * math.pi * u2),
+                r2 * math.cos(2 * math.pi * u4))  # fmt: skip
 
     def _build(self, name: str, now_s: float, noise: tuple[float, float, float] | None) -> Msg:
         t_ms = self.time_boot_ms

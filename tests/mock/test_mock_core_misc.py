@@ -153,6 +153,19 @@ def test_position_noise_is_seeded() -> None:
     assert a == b and a != c
     assert 0.2 < (sum(x * x for x in a) / len(a)) ** 0.5 < 0.9
 
+    # A function of simulated time: the same report times give the same noise whatever
+    # the tick pattern (--speed) and however many ticks were skipped.
+    def by_time(dt_s: float) -> dict[int, float]:
+        sim = CoreSim(pos_noise_m=0.5, seed=4)
+        return {
+            m.time_boot_ms: m.x for m in sim.run(2.0, dt_s=dt_s)
+            if m.get_type() == "LOCAL_POSITION_NED"
+        }  # fmt: skip
+
+    fine, coarse = by_time(0.02), by_time(0.1)
+    common = fine.keys() & coarse.keys()
+    assert len(common) >= 15 and all(fine[t] == coarse[t] for t in common)
+
 
 # ---------------------------------------------------------------- robust input
 
