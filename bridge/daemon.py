@@ -37,7 +37,7 @@ from bridge.mavlink.autopilots import MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YA
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.commands import CommandSender
 from bridge.mavlink.dispatch import Dispatcher
-from bridge.mavlink.link import TcpLink, UdpLink, open_link, parse_url
+from bridge.mavlink.link import SerialLink, TcpLink, UdpLink, open_link, parse_url
 from bridge.offboard import (
     MAV_CMD_DO_SET_MODE,
     Observed,
@@ -105,7 +105,7 @@ class Daemon:
         self._extra: dict[str, Any] = {"vehicle": cfg.log_name}
         self.log = _Adapter(log, self._extra)
         self.spec = parse_url(cfg.connect)
-        self.link: UdpLink | TcpLink = open_link(self.spec, self._on_link_data)
+        self.link: UdpLink | TcpLink | SerialLink = open_link(self.spec, self._on_link_data)
         self.dispatcher = Dispatcher(cfg.log_name)
         self._rx_codecs: dict[tuple[str, int], MavlinkCodec] = {}
         # Our identity towards the autopilot until we know its system id.

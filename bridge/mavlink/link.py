@@ -9,9 +9,10 @@
 ``tcp:HOST:PORT``
     Connect as a client (ArduPilot SITL serves TCP 5760 + 10 * instance); reconnects after
     the far end closes, every ``reconnect_s``.
-``serial:DEVICE[:BAUD]`` or ``/dev/...[,BAUD]``
-    Not built in: run a router (mavlink-router, MAVProxy) that exposes the serial port as
-    UDP and connect to that; the URL is rejected with that advice.
+``/dev/DEVICE[,BAUD]`` or ``serial:/dev/DEVICE[:BAUD]`` (POSIX only)
+    A serial port (USB, telemetry radio) in raw 8N1 mode, default 57600 baud, read with the
+    event loop's reader callback (no thread). Writes that would block are dropped and
+    counted (a saturated radio must not stall the control loop).
 
 A link delivers raw bytes to ``on_data(data)``: one call per datagram on UDP, arbitrary
 chunks on TCP (``is_stream``). It owns its socket and never decodes.
@@ -22,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,13 +39,13 @@ class LinkError(BridgeError):
 
 @dataclass(frozen=True)
 class LinkSpec:
-    kind: str  # "udpin" | "udpout" | "tcp"
-    host: str
-    port: int
+    kind: str  # "udpin" | "udpout" | "tcp" | "serial"
+    host: str  # the device path for serial
+    port: int  # the baud rate for serial
 
     @property
     def is_stream(self) -> bool:
-        return self.kind == "tcp"
+        return self.kind in ("tcp", "serial")
 
     def __str__(self) -> str:
         return f"{self.kind}:{self.host}:{self.port}"
@@ -52,12 +54,14 @@ class LinkSpec:
 def parse_url(url: str) -> LinkSpec:
     """Parse a pymavlink-style connection URL (see module docstring)."""
     text = url.strip()
-    if text.startswith("/dev/") or text.startswith("serial:") or text.upper().startswith("COM"):
+    if text.startswith("/dev/") or text.startswith("serial:"):
+        return _parse_serial(url, text)
+    if text.upper().startswith("COM"):
         raise ConfigError(
             "connect",
             url,
-            "serial links are not built in",
-            "expose the port as UDP with mavlink-router or MAVProxy and use udpin:HOST:PORT",
+            "Windows serial ports are not supported",
+            "expose the port as UDP with MAVProxy and use udpin:HOST:PORT",
         )
     kind, sep, rest = text.partition(":")
     kind = kind.lower().replace("://", "")
@@ -77,6 +81,24 @@ def parse_url(url: str) -> LinkSpec:
     if not host:
         host = "0.0.0.0" if kind == "udpin" else "127.0.0.1"
     return LinkSpec(kind, host, int(port_text))
+
+
+BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000,
+              1500000, 2000000, 3000000)  # fmt: skip
+
+
+def _parse_serial(url: str, text: str) -> LinkSpec:
+    body = text.removeprefix("serial:")
+    if "," in body:
+        device, _, baud_text = body.partition(",")
+    elif body.count(":") == 1:
+        device, _, baud_text = body.partition(":")
+    else:
+        device, baud_text = body, "57600"
+    if not baud_text.isdigit() or int(baud_text) not in BAUD_RATES:
+        raise ConfigError("connect", url, f"baud rate {baud_text!r} not supported",
+                          f"use one of {', '.join(map(str, BAUD_RATES))}")  # fmt: skip
+    return LinkSpec("serial", device, int(baud_text))
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -202,10 +224,77 @@ class TcpLink:
             self._writer.close()
 
 
+class SerialLink:
+    """A raw serial port, read by the event loop (``add_reader``), non-blocking writes."""
+
+    is_stream = True
+
+    def __init__(self, spec: LinkSpec, on_data: Callable[[bytes, tuple[str, int]], None]) -> None:
+        self.spec = spec
+        self._on_data = on_data
+        self._fd: int | None = None
+        self.remote = (spec.host, spec.port)
+        self.dropped_writes = 0
+
+    async def start(self) -> None:
+        import termios
+        import tty
+
+        try:
+            fd = os.open(self.spec.host, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise LinkError(f"cannot open {self.spec.host}: {exc.strerror or exc}") from exc
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{self.spec.port}")
+            attrs[4] = attrs[5] = speed  # ispeed, ospeed
+            attrs[2] |= termios.CLOCAL | termios.CREAD
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (termios.error, AttributeError) as exc:
+            os.close(fd)
+            raise LinkError(f"cannot configure {self.spec.host}: {exc}") from exc
+        self._fd = fd
+        asyncio.get_running_loop().add_reader(fd, self._readable)
+
+    def _readable(self) -> None:
+        assert self._fd is not None
+        try:
+            data = os.read(self._fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError as exc:  # device unplugged: stop reading, the link monitor reports it
+            log.warning("serial %s: %s", self.spec.host, exc)
+            asyncio.get_running_loop().remove_reader(self._fd)
+            return
+        if data:
+            self._on_data(data, self.remote)
+
+    def send(self, data: bytes) -> bool:
+        if self._fd is None:
+            return False
+        try:
+            written = os.write(self._fd, data)
+        except (BlockingIOError, OSError):
+            written = 0
+        if written < len(data):
+            self.dropped_writes += 1  # a partial frame is dropped by the far end's CRC
+            return False
+        return True
+
+    async def close(self) -> None:
+        if self._fd is not None:
+            asyncio.get_running_loop().remove_reader(self._fd)
+            os.close(self._fd)
+            self._fd = None
+
+
 def open_link(
     spec: LinkSpec, on_data: Callable[[bytes, tuple[str, int]], None]
-) -> UdpLink | TcpLink:
+) -> UdpLink | TcpLink | SerialLink:
     """The transport for ``spec`` (call ``await link.start()`` next)."""
     if spec.kind == "tcp":
         return TcpLink(spec, on_data)
+    if spec.kind == "serial":
+        return SerialLink(spec, on_data)
     return UdpLink(spec, on_data)

@@ -403,3 +403,66 @@ class LinkProxy:
         self._thread.join(timeout=2)
         self.a.close()
         self.b.close()
+
+
+class PtyBridge:
+    """The mock's UDP stream carried over a pseudo-terminal, as a serial radio would."""
+
+    def __init__(self, mock_side_port: int, vehicle_port: int) -> None:
+        import os
+
+        self.master, self.slave = os.openpty()
+        self.device = os.ttyname(self.slave)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", mock_side_port))
+        self.vehicle_addr = ("127.0.0.1", vehicle_port)
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import os
+        import select
+
+        while not self._stop:
+            ready, _, _ = select.select([self.sock, self.master], [], [], 0.1)
+            for r in ready:
+                try:
+                    if r is self.sock:
+                        os.write(self.master, self.sock.recv(65536))
+                    else:
+                        data = os.read(self.master, 65536)
+                        for frame in split_stream(data, self):
+                            self.sock.sendto(frame, self.vehicle_addr)
+                except OSError:
+                    continue
+
+    _pending = b""
+
+    def close(self) -> None:
+        import os
+
+        self._stop = True
+        self._thread.join(timeout=2)
+        self.sock.close()
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def split_stream(data: bytes, holder: PtyBridge) -> list[bytes]:
+    """Whole MAVLink 2 frames from a byte stream (the mock wants one frame set per datagram)."""
+    buf = holder._pending + data
+    out = []
+    while len(buf) >= 12:
+        start = buf.find(b"\xfd")
+        if start < 0:
+            buf = b""
+            break
+        buf = buf[start:]
+        size = 12 + buf[1] + (13 if buf[2] & 1 else 0)
+        if len(buf) < size:
+            break
+        out.append(buf[:size])
+        buf = buf[size:]
+    holder._pending = buf
+    return out

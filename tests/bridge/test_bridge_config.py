@@ -9,7 +9,7 @@ import pytest
 from bridge.cli import build_parser, config_from_args
 from bridge.config import BridgeConfig, HostPort, config_from_scenario
 from bridge.errors import ConfigError
-from bridge.mavlink.link import parse_url
+from bridge.mavlink.link import LinkSpec, parse_url
 
 SCENARIO = """
 [mission]
@@ -107,8 +107,11 @@ def test_urls() -> None:
     assert parse_url("udpout:127.0.0.1:14580").port == 14580
     assert parse_url("tcp:127.0.0.1:5760").is_stream
     assert parse_url("udpin://:14540").host == "0.0.0.0"
-    with pytest.raises(ConfigError, match="serial"):
-        parse_url("/dev/ttyACM0,57600")
+    assert parse_url("/dev/ttyACM0,921600") == LinkSpec("serial", "/dev/ttyACM0", 921600)
+    assert parse_url("serial:/dev/ttyUSB0:57600").port == 57600
+    assert parse_url("/dev/ttyS1").port == 57600
+    with pytest.raises(ConfigError, match="baud"):
+        parse_url("/dev/ttyACM0,12345")
     with pytest.raises(ConfigError, match="scheme"):
         parse_url("http://x:1")
 

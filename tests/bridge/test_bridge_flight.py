@@ -10,7 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from bridge_fleet import BIN, Fleet, LinkProxy, free_udp_port, wait_for
+from bridge_fleet import BIN, Fleet, LinkProxy, PtyBridge, free_udp_port, wait_for
 
 from bridge.flightlog.reader import read_log
 
@@ -225,3 +225,22 @@ def test_peers_appear_and_vanish_team_respaces(fleet_factory: list[Fleet], tmp_p
     # The remaining three notice after the peer timeout and re-space to N - 1.
     wait_for(lambda: "peer 4 left: team of 3" in f.log("bridge0"), 10, "peer timeout")
     wait_for(lambda: f.converged(three), 60, "team of 3 again", poll_s=0.2)
+
+
+def test_serial_link_flies(fleet_factory: list[Fleet], tmp_path: Path) -> None:
+    """--connect /dev/pts/N: the same start-up and control over a byte stream."""
+    f = make(fleet_factory, tmp_path, 1, "px4")
+    pty = PtyBridge(f.base_port, f.base_port + 40)
+    try:
+        f.start_mock()
+        argv = f.bridge_argv(0)
+        argv[argv.index("--connect") + 1] = f"{pty.device},115200"
+        f.procs["bridge0"] = subprocess.Popen(
+            argv, stdout=f._out("bridge0"), stderr=subprocess.STDOUT
+        )
+        wait_for(lambda: in_control(f, 1, "px4"), 40, "control over serial")
+        assert f.stop("bridge0", signal.SIGINT) == 0
+        wait_for(lambda: f.gcs.mode(1, "px4") == "AUTO.LOITER", 5, "hold")  # type: ignore[union-attr]
+    finally:
+        f.close()
+        pty.close()

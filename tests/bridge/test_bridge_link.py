@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import os
+import sys
+
+import pytest
 
 from bridge.mavlink.codec import MavlinkCodec
-from bridge.mavlink.link import TcpLink, UdpLink, parse_url
+from bridge.mavlink.link import SerialLink, TcpLink, UdpLink, parse_url
 
 
 def heartbeat(codec: MavlinkCodec) -> bytes:
@@ -74,5 +79,45 @@ def test_tcp_reconnects_after_the_server_drops_it() -> None:
         await link.close()
         server.close()
         await server.wait_closed()
+
+    asyncio.run(go())
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX serial only")
+def test_serial_over_a_pty() -> None:
+    """A pseudo-terminal stands in for a USB/radio serial port."""
+
+    async def go() -> None:
+        master, slave = os.openpty()
+        os.set_blocking(master, False)
+        name = os.ttyname(slave)
+        rx = MavlinkCodec(255, 0, datagram=False)
+        msgs: list[str] = []
+        link = SerialLink(
+            parse_url(f"{name},115200"),
+            lambda d, _a: msgs.extend(m.get_type() for m in rx.parse_buffer(d)),
+        )
+        await link.start()
+        data = heartbeat(MavlinkCodec(1, 1))
+        os.write(master, data[:7])  # a frame split across reads
+        await asyncio.sleep(0.02)
+        os.write(master, data[7:])
+        for _ in range(100):
+            if msgs:
+                break
+            await asyncio.sleep(0.01)
+        assert msgs == ["HEARTBEAT"]
+        assert link.send(b"\xfdhello")
+        got = b""
+        for _ in range(100):
+            with contextlib.suppress(BlockingIOError):
+                got += os.read(master, 100)
+            if got:
+                break
+            await asyncio.sleep(0.01)
+        assert got == b"\xfdhello"
+        await link.close()
+        os.close(master)
+        os.close(slave)
 
     asyncio.run(go())
