@@ -66,7 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect",
         metavar="URL",
         help="autopilot link: udpin:HOST:PORT (listen; e.g. udpin:0.0.0.0:14540), "
-        "udpout:HOST:PORT or tcp:HOST:PORT (ArduPilot SITL: tcp:127.0.0.1:5760)",
+        "udpout:HOST:PORT, tcp:HOST:PORT (ArduPilot SITL: tcp:127.0.0.1:5760) or a serial "
+        "port /dev/ttyACM0[,BAUD] (default 57600 baud)",
     )
     m.add_argument("--target", metavar="LAT,LON", help="target position, degrees")
     m.add_argument("--radius", type=float, metavar="M", help="sweet-spot radius b2 (default 50)")
