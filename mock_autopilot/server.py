@@ -8,9 +8,11 @@ time on two shared cores (docs/mock_autopilot.md has the figures).
 
 Addressing: a vehicle streams to ``target_host:(base_port + i)`` and, when enabled, to
 ``target_host:gcs_port``. When a valid MAVLink 2 message that is not addressed to another
-system arrives from some address, that address becomes the vehicle's offboard peer
-(PX4 SITL behaves the same: it replies to whoever talks to it). Each peer address gets
-its own codec (parser buffer, outgoing sequence numbers).
+system arrives from some address, that address becomes a peer and is streamed to as
+well, for as long as it keeps talking (PEER_TIMEOUT_S); up to MAX_LIVE_PEERS peers at
+once, so a second tool talking to a vehicle does not take the stream away from the first
+or from a passive listener on ``base_port + i``. Each peer address gets its own codec
+(parser buffer, outgoing sequence numbers).
 """
 
 from __future__ import annotations
@@ -40,6 +42,10 @@ MAX_DATAGRAM = 1400
 MAX_SLEEP_S = 0.05
 #: Peer codecs kept per vehicle before the oldest is dropped (bounded under floods).
 MAX_PEERS = 16
+#: A peer is streamed to while it was heard within this many wall seconds...
+PEER_TIMEOUT_S = 5.0
+#: ...and at most this many peers at once (the most recently heard).
+MAX_LIVE_PEERS = 4
 
 
 class VehicleEndpoint(asyncio.DatagramProtocol):
@@ -56,8 +62,10 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         self.vehicle = vehicle
         self.signing = signing
         self.now_s = now_s
-        self.offboard_addr = offboard_addr
+        self.default_addr = offboard_addr
         self.gcs_addr = gcs_addr
+        #: peers that spoke valid MAVLink for us -> wall time last heard (monotonic s)
+        self.peers: dict[Addr, float] = {}
         self.transport: asyncio.DatagramTransport | None = None
         self._codecs: dict[Addr, MavlinkCodec] = {}
         self.rx_datagrams = 0
@@ -76,7 +84,7 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         if codec is None:
             if len(self._codecs) >= MAX_PEERS:
                 oldest = next(iter(self._codecs))
-                if oldest not in (self.offboard_addr, self.gcs_addr):
+                if oldest not in self.peers and oldest not in (self.default_addr, self.gcs_addr):
                     del self._codecs[oldest]
             v = self.vehicle.cfg
             codec = MavlinkCodec(v.sysid, v.compid, accept_mavlink1=False)
@@ -107,9 +115,10 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
             if msg.get_srcSystem() == me.sysid and msg.get_srcComponent() == me.compid:
                 continue  # our own echo (e.g. a loopback) or a clash; never act on it
             target = getattr(msg, "target_system", 0)
-            if target in (0, me.sysid) and peer != self.gcs_addr and peer != self.offboard_addr:
-                log.info("vehicle %d: offboard peer is now %s:%d", me.sysid, *peer)
-                self.offboard_addr = peer
+            if target in (0, me.sysid) and peer != self.gcs_addr:
+                if peer not in self.peers:
+                    log.info("vehicle %d: streaming to peer %s:%d", me.sysid, *peer)
+                self.peers[peer] = time.monotonic()
             try:
                 out.extend(self.vehicle.handle(msg, now))
             except Exception:  # a peer must never take the vehicle down; keep serving
@@ -120,8 +129,18 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
             self.send(out, extra=peer)
 
     def destinations(self) -> list[Addr]:
-        dests = [self.offboard_addr]
-        if self.gcs_addr is not None and self.gcs_addr != self.offboard_addr:
+        """The contract's ``base_port + i``, the live peers (heard within PEER_TIMEOUT_S,
+        newest MAX_LIVE_PEERS) and the GCS port, without duplicates."""
+        if self.peers:
+            now = time.monotonic()
+            for addr in [a for a, t in self.peers.items() if now - t > PEER_TIMEOUT_S]:
+                del self.peers[addr]
+            if len(self.peers) > MAX_LIVE_PEERS:
+                newest = sorted(self.peers, key=self.peers.__getitem__)[-MAX_LIVE_PEERS:]
+                self.peers = {a: self.peers[a] for a in newest}
+        dests = [self.default_addr]
+        dests += [a for a in self.peers if a != self.default_addr]
+        if self.gcs_addr is not None and self.gcs_addr not in dests:
             dests.append(self.gcs_addr)
         return dests
 

@@ -279,8 +279,10 @@ def test_many_vehicles_ports_ids_homes_and_gcs_stream(
         "--spacing-m", "10", "--home", "47.0,8.0,500",
     )  # fmt: skip
     homes = []
+    clients = []
     for i in range(n):
         c = client_factory(base + i)
+        clients.append(c)
         pos = c.wait_for("GLOBAL_POSITION_INT", timeout_s=10)
         assert pos.get_srcSystem() == i + 1 and c.peer == ("127.0.0.1", base + 40 + i)
         homes.append(pymap3d.geodetic2ned(pos.lat * 1e-7, pos.lon * 1e-7, 500, 47.0, 8.0, 500))
@@ -292,12 +294,19 @@ def test_many_vehicles_ports_ids_homes_and_gcs_stream(
     while len(seen) < n and time.monotonic() < end:
         seen |= {m.get_srcSystem() for m in g.poll(0.1) if m.get_type() == "HEARTBEAT"}
     assert seen == {1, 2, 3}
-    # Whoever talks to a vehicle becomes its peer (here a client on a random port).
+    # Whoever talks to a vehicle becomes a peer (here a client on a random port), and
+    # the listener on the contract port keeps its stream.
     other = Client(0)
     try:
         other.send(other.mav.heartbeat_encode(6, 8, 0, 0, 4, 3), ("127.0.0.1", base + 41))
         hb = other.wait_for("HEARTBEAT", timeout_s=5)
         assert hb.get_srcSystem() == 2
+        assert other.command(512, 148, target=2).result == ACCEPTED  # answered to it
+        t_peer = other.wait_for("GLOBAL_POSITION_INT", timeout_s=5).time_boot_ms
+        fresh = clients[1].wait_for(
+            "GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > t_peer, timeout_s=10
+        )
+        assert fresh.get_srcSystem() == 2
     finally:
         other.close()
 
