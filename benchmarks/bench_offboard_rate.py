@@ -181,6 +181,10 @@ def main() -> None:
     iv = np.concatenate(intervals) * 1000.0 if intervals else np.zeros(1)
     mock_text = (tmp / "mock.log").read_text(errors="replace")
     lost = mock_text.count("offboard lost")
+    stalls = sum(
+        (tmp / f"bridge{i}.log").read_text(errors="replace").count("event loop stalled")
+        for i in range(n)
+    )
     f = mission.frame
     latest = gcs.latest(ids)
     q = np.array([f.to_ne_m(latest[s].lat_deg, latest[s].lon_deg) for s in ids]) if latest else None
@@ -207,6 +211,7 @@ def main() -> None:
         "largest_gap_per_vehicle_s_after_t_s": [
             {"sysid": v, "gap_s": g, "at_s": t} for t, v, g in worst
         ],
+        "bridge_event_loop_stalls_over_250ms": stalls,
         "offboard_lost_reported_by_mock": lost,
         "left_offboard_seen_on_gcs": mode_losses,
         "final_metrics": metrics,

@@ -65,6 +65,9 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 NON_VEHICLE_TYPES = {MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27}  # + gimbal, ADSB
 
+#: a tick that wakes this much later than asked (wall seconds) is reported as a stall
+STALL_REPORT_S = 0.25
+
 EXIT_OK = 0
 EXIT_STARTUP_FAILED = 1
 EXIT_GEOFENCE = 3
@@ -152,6 +155,7 @@ class Daemon:
         self.last_setpoint: tuple[NDArray[np.float64], float] | None = None
         self.last_sent_at_s = -math.inf
         self.setpoints_sent = 0
+        self.stalls = 0
         self.last_step: NFStep | None = None
         self._team_checked: int | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
@@ -496,8 +500,15 @@ class Daemon:
             wait_s = tick_s
             if self.commanding:
                 wait_s = min(wait_s, self.last_sent_at_s + resend_s - self.now())
+            wait_wall_s = max(wait_s, 0.0005) / self.cfg.time_scale
+            slept_from = time.monotonic()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), max(wait_s, 0.0005) / self.cfg.time_scale)
+                await asyncio.wait_for(self._wake.wait(), wait_wall_s)
+            late_s = time.monotonic() - slept_from - wait_wall_s
+            if late_s > STALL_REPORT_S:
+                # Nothing we send goes out meanwhile: worth knowing when a watchdog trips.
+                self.stalls += 1
+                self.event("warning", f"event loop stalled for {late_s:.2f} s wall (CPU?)")
             if self._fatal is not None:
                 return
 
