@@ -100,7 +100,6 @@ ARDUPILOT_PARAMS: Final = (
     ParamSpec("WPNAV_SPEED_DN", 150.0, MAV_PARAM_TYPE_REAL32, "cm/s"),
     ParamSpec("LAND_SPEED", 50.0, MAV_PARAM_TYPE_INT16, "cm/s"),
     ParamSpec("RTL_ALT", 1500.0, MAV_PARAM_TYPE_INT32, "cm"),
-    ParamSpec("FS_GCS_ENABLE", 0, MAV_PARAM_TYPE_INT8),
     ParamSpec("MAV_SYSID", 1, MAV_PARAM_TYPE_INT16),
 )
 

@@ -36,7 +36,7 @@ __all__ = ["MockServer", "run"]
 log = logging.getLogger(__name__)
 
 Addr = tuple[str, int]
-#: Messages of one step are packed into datagrams up to this size (like PX4 does).
+#: Messages of one step are packed into datagrams up to this size.
 MAX_DATAGRAM = 1400
 #: The scheduler never sleeps longer than this (wall s), so stop requests are prompt.
 MAX_SLEEP_S = 0.05

@@ -375,11 +375,28 @@ class Vehicle:
         yaw_rate = sp.yaw_rate_rad_s if uses_yaw_rate(sp.type_mask) else 0.0
         return physics.Command(vn, ve, vd, yaw_rad=sp.yaw_rad, yaw_rate_rad_s=yaw_rate, **lim)
 
+    def _rtl_altitude_m(self) -> float:
+        if self.p.name == "px4":
+            return self.params["RTL_RETURN_ALT"]
+        return self.params["RTL_ALT"] / 100.0
+
     def _rtl_command(self, lim: dict[str, float]) -> physics.Command:
+        """Climb to the return altitude (if below), fly home, descend and land."""
         s = self.state
         dist = math.hypot(s.north_m, s.east_m)
         if dist <= RTL_ARRIVED_M:
+            self._rtl_phase = "land"
+        elif self._rtl_phase == "" and -s.down_m < self._rtl_altitude_m() - 0.05:
+            self._rtl_phase = "climb"
+        elif self._rtl_phase in ("", "climb") and -s.down_m >= self._rtl_altitude_m() - 0.05:
+            self._rtl_phase = "return"
+        if self._rtl_phase == "land":
+            if self.landed == LandedState.IN_AIR:
+                self.landed = LandedState.LANDING
             return physics.Command(-s.north_m, -s.east_m, self._land_speed(), **lim)
+        if self._rtl_phase == "climb":
+            vn, ve, _ = self._hold_velocity()
+            return physics.Command(vn, ve, -lim["v_max_up_m_s"], **lim)
         speed = min(RTL_SPEED_M_S, lim["v_max_xy_m_s"], dist * HOLD_GAIN_1_S)
         return physics.Command(-s.north_m / dist * speed, -s.east_m / dist * speed, 0.0, **lim)
 

@@ -310,14 +310,15 @@ def test_mavsdk_style_yaw_setpoint_sets_heading() -> None:
     assert sim.vehicle.state.yaw_rad == pytest.approx(1.0)
 
 
-def test_return_to_launch_flies_home_and_lands() -> None:
-    sim = CoreSim()
+def test_return_to_launch_climbs_flies_home_and_lands() -> None:
+    sim = CoreSim(param_overrides=(("RTL_RETURN_ALT", 8.0),))
     in_offboard(sim)
     sim.run(sim.t + 5.0, stream=(3.0, 2.0, 0.0))
     assert math.hypot(sim.vehicle.state.north_m, sim.vehicle.state.east_m) > 10
     assert sim.command(20).result == ACCEPTED
     assert sim.vehicle.mode == "AUTO.RTL"
-    sim.run(sim.t + 30.0)
+    alts = [-m.z for m in sim.run(sim.t + 30.0) if m.get_type() == "LOCAL_POSITION_NED"]
+    assert max(alts) == pytest.approx(8.0, abs=0.1)  # climbed to RTL_RETURN_ALT first
     s = sim.vehicle.state
     assert math.hypot(s.north_m, s.east_m) < 0.6 and s.on_ground
     assert not sim.vehicle.armed
