@@ -393,6 +393,7 @@ class Vehicle:
         if self._rtl_phase == "land":
             if self.landed == LandedState.IN_AIR:
                 self.landed = LandedState.LANDING
+                self.hold = _Hold(0.0, 0.0, s.down_m)  # descend over home
             return physics.Command(-s.north_m, -s.east_m, self._land_speed(), **lim)
         if self._rtl_phase == "climb":
             vn, ve, _ = self._hold_velocity()
