@@ -45,6 +45,8 @@ from sitl.tracker import FlightTracker, Status
 
 # The harness's own MAVLink identity on the GCS link (a ground station's usual id).
 GCS_SYSID = 255
+# All the harness reads of the GCS stream: HEARTBEAT and GLOBAL_POSITION_INT.
+TRACKED_MSGIDS = frozenset({0, 33})
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -88,7 +90,7 @@ class GcsProtocol(asyncio.DatagramProtocol):
         self.codec = MavlinkCodec(GCS_SYSID, 190)
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        for msg in self.codec.parse_buffer(data):
+        for msg in self.codec.parse_buffer(data, wanted=TRACKED_MSGIDS):
             kind = msg.get_type()
             sysid = msg.get_srcSystem()
             if kind == "GLOBAL_POSITION_INT":

@@ -26,7 +26,15 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-__all__ = ["MAVLINK1_MAGIC", "MAVLINK2_MAGIC", "MavlinkCodec", "Message", "is_mavlink2", "mavlink2"]
+__all__ = [
+    "MAVLINK1_MAGIC",
+    "MAVLINK2_MAGIC",
+    "MavlinkCodec",
+    "Message",
+    "datagram_msgids",
+    "is_mavlink2",
+    "mavlink2",
+]
 
 MAVLINK1_MAGIC = 0xFE
 MAVLINK2_MAGIC = 0xFD
@@ -64,6 +72,7 @@ class MavlinkCodec:
         self.datagram = datagram
         self.rx_errors = 0
         self.rx_messages = 0
+        self.rx_skipped = 0
 
     @property
     def sysid(self) -> int:
@@ -73,12 +82,22 @@ class MavlinkCodec:
     def compid(self) -> int:
         return int(self.mav.srcComponent)
 
-    def parse_buffer(self, data: bytes) -> list[Any]:
+    def parse_buffer(self, data: bytes, wanted: frozenset[int] | None = None) -> list[Any]:
         """Decode every complete, valid frame in ``data``; never raises on bad input.
 
         Returns pymavlink message objects (``msg.get_type()``, ``msg.get_srcSystem()``,
         fields as attributes). ``BAD_DATA`` and unknown message ids are not returned.
+
+        ``wanted`` (datagram mode only): message ids the caller uses. A datagram made
+        only of well-framed messages with other ids is dropped unread (counted in
+        :attr:`rx_skipped`), which saves the decode of a 50 Hz stream nobody reads.
+        Anything that does not frame cleanly is parsed as usual.
         """
+        if wanted is not None and self.datagram:
+            ids = datagram_msgids(data)
+            if ids is not None and not any(i in wanted for i in ids):
+                self.rx_skipped += 1
+                return []
         out: list[Any] = []
         try:
             msgs = self.mav.parse_buffer(data) or []
@@ -140,6 +159,31 @@ class MavlinkCodec:
         self.mav.buf = bytearray()
         self.mav.buf_index = 0
         self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+
+
+def datagram_msgids(data: bytes) -> tuple[int, ...] | None:
+    """Message ids of the frames a datagram holds, read from the headers alone.
+
+    ``None`` unless ``data`` is exactly a sequence of complete MAVLink 1/2 frames (by
+    their length fields; CRCs are not checked). MAVLink 2 header: magic, len,
+    incompat_flags (bit 0: signed, 13 more bytes), compat_flags, seq, sysid, compid,
+    msgid (3 bytes little-endian); then payload and 2 CRC bytes. MAVLink 1: magic, len,
+    seq, sysid, compid, msgid; payload; CRC.
+    """
+    ids: list[int] = []
+    i, n = 0, len(data)
+    while i < n:
+        magic = data[i]
+        if magic == MAVLINK2_MAGIC and i + 10 <= n:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+            ids.append(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+        elif magic == MAVLINK1_MAGIC and i + 6 <= n:
+            size = 8 + data[i + 1]
+            ids.append(data[i + 5])
+        else:
+            return None
+        i += size
+    return tuple(ids) if i == n and ids else None
 
 
 def is_mavlink2(msg: Any) -> bool:

@@ -54,3 +54,39 @@ def test_timesync_answers_with_simulated_time() -> None:
     (reply,) = sim.send(sim.mav.timesync_encode(0, 99))
     assert reply.ts1 == 99 and math.isclose(reply.tc1 * 1e-9, 2.5, abs_tol=1e-6)
     assert sim.send(sim.mav.timesync_encode(5, 99)) == []  # a reply to someone: ignored
+
+
+def test_datagram_msgids_reads_headers_of_every_frame_kind() -> None:
+    from pymavlink.dialects.v10 import common as v1
+
+    from bridge.mavlink.codec import datagram_msgids
+
+    a = MavlinkCodec(7, 1)
+    hb = a.encode(a.mav.heartbeat_encode(2, 12, 0, 0, 3, 3))
+    gpi = a.encode(a.mav.global_position_int_encode(1, 2, 3, 4, 5, 6, 7, 8, 9))
+    assert datagram_msgids(hb) == (0,)
+    assert datagram_msgids(gpi + hb + gpi) == (33, 0, 33)
+    signer = MavlinkCodec(7, 1)
+    signer.enable_signing(b"k" * 32)
+    signed = signer.encode(signer.mav.heartbeat_encode(2, 12, 0, 0, 3, 3))
+    assert len(signed) == len(hb) + 13 and datagram_msgids(signed) == (0,)
+    m1 = v1.MAVLink(None, 7, 1).system_time_encode(1, 2).pack(v1.MAVLink(None, 7, 1))
+    assert datagram_msgids(bytes(m1)) == (2,)
+    assert datagram_msgids(hb[:-1]) is None  # truncated
+    assert datagram_msgids(b"\x00garbage") is None
+    assert datagram_msgids(b"") is None
+
+
+def test_parse_buffer_skips_unwanted_datagrams_but_never_wanted_ones() -> None:
+    a, b = MavlinkCodec(7, 1), MavlinkCodec(255, 190)
+    hb = a.encode(a.mav.heartbeat_encode(2, 12, 0, 0, 3, 3))
+    att = a.encode(a.mav.attitude_encode(1, 0.1, 0.2, 0.3, 0, 0, 0))
+    wanted = frozenset({0})
+    assert b.parse_buffer(att, wanted=wanted) == [] and b.rx_skipped == 1
+    assert [m.get_type() for m in b.parse_buffer(att + hb, wanted=wanted)] == [
+        "ATTITUDE",
+        "HEARTBEAT",
+    ]
+    assert [m.get_type() for m in b.parse_buffer(hb, wanted=wanted)] == ["HEARTBEAT"]
+    # Not cleanly framed: parsed as usual, so nothing wanted can hide behind garbage.
+    assert [m.get_type() for m in b.parse_buffer(b"\x01" + hb, wanted=wanted)] == ["HEARTBEAT"]
