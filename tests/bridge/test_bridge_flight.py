@@ -113,6 +113,20 @@ def test_outside_geofence_does_not_take_off(fleet_factory: list[Fleet], tmp_path
     assert f.gcs is not None and f.gcs.mode(1, "px4") != "OFFBOARD"
 
 
+def test_geofence_breach_in_flight_runs_end_action_and_exits_3(
+    fleet_factory: list[Fleet], tmp_path: Path
+) -> None:
+    f = make(fleet_factory, tmp_path, 1, "px4")
+    f.mock_args += ["--wind", "0,9"]  # 9 m/s eastwards: more than the 5 m/s speed limit
+    f.start_mock()
+    f.start_bridge(0, "--geofence", "60")  # home is 45 m from the target
+    assert f.procs["bridge0"].wait(30) == 3, f.log("bridge0")[-2000:]
+    log = f.log("bridge0")
+    assert "geofence" in log and "end action hold" in log
+    assert f.gcs is not None
+    wait_for(lambda: f.gcs.mode(1, "px4") == "AUTO.LOITER", 5, "hold after the breach")
+
+
 def test_broadcast_peers_team_of_three(fleet_factory: list[Fleet], tmp_path: Path) -> None:
     f = make(fleet_factory, tmp_path, 3, "px4")
     f.broadcast_port = free_udp_port()
