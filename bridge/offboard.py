@@ -37,6 +37,7 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
+MSG_ID_LOCAL_POSITION_NED = 32
 MSG_ID_GLOBAL_POSITION_INT = 33
 MSG_ID_EKF_STATUS_REPORT = 193
 MSG_ID_EXTENDED_SYS_STATE = 245
@@ -298,6 +299,14 @@ class StartupMachine:
                     "interval EXTENDED_SYS_STATE",
                     MAV_CMD_SET_MESSAGE_INTERVAL,
                     (MSG_ID_EXTENDED_SYS_STATE, 500_000, 0, 0, 0, 0, 0),
+                ),
+                # Unused here (geometry comes from GLOBAL_POSITION_INT) and by far the
+                # busiest stream on PX4's onboard link (50 Hz): -1 turns it off, which
+                # saves the link, the autopilot and our decoder (measured in docs/sitl.md).
+                Command(
+                    "interval LOCAL_POSITION_NED off",
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    (MSG_ID_LOCAL_POSITION_NED, -1, 0, 0, 0, 0, 0),
                 ),
             ]
             if not self.is_px4:

@@ -59,6 +59,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     p.add_argument("--verbose", action="store_true", help="echo every process's output")
+    p.add_argument(
+        "--strict-timeouts",
+        action="store_true",
+        help="above real time, keep the watchdogs' simulated values (COM_OF_LOSS_T, "
+        "GUID_TIMEOUT, bridge link/peer/position timeouts) instead of scaling them by "
+        "--speed; see docs/sitl.md",
+    )
 
 
 def port_free(port: int) -> bool:
@@ -249,7 +256,11 @@ def flight_mission(scenario: Scenario) -> dict[str, Any]:
 
 
 def summarize_flight(
-    scenario: Scenario, outcome: FlightOutcome, log_path: Path, png_path: Path
+    scenario: Scenario,
+    outcome: FlightOutcome,
+    log_path: Path,
+    png_path: Path,
+    plan_scaled: bool = False,
 ) -> dict[str, Any]:
     """The summary: metrics computed from the merged log by nf-log's analysis."""
     analysis = analyze_log(read_log(log_path))
@@ -263,6 +274,7 @@ def summarize_flight(
         **metrics,
         "success": bool(metrics["success"]) and outcome.criteria_held,
         "criteria_held": outcome.criteria_held,
+        "watchdogs": "scaled" if plan_scaled else "real",
         "reason": outcome.reason,
         "log": str(log_path),
         "plot": str(png_path),
@@ -311,7 +323,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     try:
         gcs_sock.bind(("127.0.0.1", 0))
         ports = find_ports(scenario.n, gcs_sock.getsockname()[1])
-        plan = plan_flight(scenario, ports, run_dir.resolve(), start_unix_ns)
+        plan = plan_flight(scenario, ports, run_dir.resolve(), start_unix_ns, args.strict_timeouts)
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.scenario_path.write_text(plan.scenario_toml)
         # The bridges' own reader validates the mission tables: fail here, with the key
@@ -354,7 +366,10 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     if missing:
         raise BridgeError(f"no flight log from {', '.join(map(str, missing))} (see {run_dir})")
     merge([*plan.vehicle_logs, journal_path], log_path)
-    summary = summarize_flight(scenario, outcome, log_path, log_path.with_suffix(".png"))
+    scaled = scenario.sim.speed > 1.0 and not args.strict_timeouts
+    summary = summarize_flight(
+        scenario, outcome, log_path, log_path.with_suffix(".png"), plan_scaled=scaled
+    )
     if args.json:
         print(json.dumps(summary), file=out)
     else:
@@ -374,5 +389,6 @@ def demo(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         json=False,
         dry_run=False,
         verbose=False,
+        strict_timeouts=False,
     )
     return run(ns, out)

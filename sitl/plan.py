@@ -60,6 +60,32 @@ class FlightPlan:
         return (self.mock, *self.bridges)
 
 
+# Watchdogs whose simulated value the harness scales with the speed factor F (unless
+# strict): on a shared machine a process that stalls for 0.2 s of wall time stalls for
+# 2 s of simulated time at F = 10, which trips a 1 s watchdog although nothing is wrong
+# with the guidance under test. Scaling keeps each watchdog's *wall-clock* tolerance what
+# it is at real time. (mock parameter or bridge flag, its real-time value in seconds)
+MOCK_WATCHDOGS = {"px4": ("COM_OF_LOSS_T", 1.0), "ardupilot": ("GUID_TIMEOUT", 3.0)}
+BRIDGE_WATCHDOGS = (
+    ("--heartbeat-wait", 30.0),
+    ("--link-timeout", 3.0),
+    ("--peer-timeout", 2.0),
+    ("--position-timeout", 0.5),
+)
+
+
+def watchdog_args(personality: str, speed: float) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(mock args, bridge args) that scale the watchdogs by ``speed``; empty at <= 1."""
+    if speed <= 1.0:
+        return (), ()
+    name, value = MOCK_WATCHDOGS[personality]
+    mock = ("--param", f"{name}={value * speed:g}")
+    bridge: tuple[str, ...] = ()
+    for flag, seconds in BRIDGE_WATCHDOGS:
+        bridge += (flag, f"{seconds * speed:g}")
+    return mock, bridge
+
+
 def _script(name: str) -> str:
     """The console script next to the running interpreter (the venv's), else by name."""
     candidate = Path(sys.executable).with_name(name)
@@ -85,9 +111,20 @@ def bridge_scenario(scenario: Scenario, ports: Ports, run_dir: Path) -> dict[str
     return doc
 
 
-def plan_flight(scenario: Scenario, ports: Ports, run_dir: Path, start_unix_ns: int) -> FlightPlan:
-    """Process specs for one mock autopilot and one nf-bridge per vehicle."""
+def plan_flight(
+    scenario: Scenario,
+    ports: Ports,
+    run_dir: Path,
+    start_unix_ns: int,
+    strict_timeouts: bool = False,
+) -> FlightPlan:
+    """Process specs for one mock autopilot and one nf-bridge per vehicle.
+
+    Above real time the watchdogs are scaled (``watchdog_args``) unless
+    ``strict_timeouts``; the scenario's own ``extra_args`` come last and win.
+    """
     sim = scenario.sim
+    mock_wd, bridge_wd = ((), ()) if strict_timeouts else watchdog_args(sim.personality, sim.speed)
     lat, lon, alt = sim.home
     mock_argv = (
         _script("mock-autopilot"),
@@ -101,6 +138,7 @@ def plan_flight(scenario: Scenario, ports: Ports, run_dir: Path, start_unix_ns: 
         "--tau-s", f"{sim.tau_s:g}",
         "--seed", str(sim.seed),
         "--bind-host", "127.0.0.1",
+        *mock_wd,
         *sim.extra_args,
     )  # fmt: skip
     scenario_path = run_dir / "scenario.toml"
@@ -112,6 +150,7 @@ def plan_flight(scenario: Scenario, ports: Ports, run_dir: Path, start_unix_ns: 
                 _script("nf-bridge"),
                 *("--scenario", str(scenario_path), "--vehicle", str(i)),
                 *("--time-scale", f"{sim.speed:g}", "--log-start-ns", str(start_unix_ns)),
+                *bridge_wd,
             ),
         )
         for i in range(scenario.n)

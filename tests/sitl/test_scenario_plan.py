@@ -97,3 +97,17 @@ def test_tracker_holds_the_criteria_for_the_settle_time() -> None:
     report(6.0, [0, 100, 240])  # a gap error resets the clock
     st = tr.evaluate()
     assert not st.ok and st.held_s == 0.0 and st.spacing_error_deg == pytest.approx(20, abs=0.1)
+
+
+def test_watchdogs_scale_with_speed_unless_strict(tmp_path: Path) -> None:
+    ports = Ports(base=30000, gcs=31000, peer_base=31500)
+    real = plan_flight(load_scenario(None), ports, tmp_path, 1)
+    assert "--param" not in real.mock.argv and "--link-timeout" not in real.bridges[0].argv
+    fast = plan_flight(load_scenario(None).with_overrides(speed=10.0), ports, tmp_path, 1)
+    assert fast.mock.argv[fast.mock.argv.index("--param") + 1] == "COM_OF_LOSS_T=10"
+    b = fast.bridges[0].argv
+    assert b[b.index("--link-timeout") + 1] == "30" and b[b.index("--position-timeout") + 1] == "5"
+    ardu = load_scenario(None).with_overrides(speed=4.0, personality="ardupilot")
+    assert "GUID_TIMEOUT=12" in plan_flight(ardu, ports, tmp_path, 1).mock.argv
+    strict = plan_flight(load_scenario(None).with_overrides(speed=10.0), ports, tmp_path, 1, True)
+    assert "--param" not in strict.mock.argv and "--link-timeout" not in strict.bridges[0].argv
