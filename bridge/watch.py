@@ -15,43 +15,29 @@ import argparse
 import socket
 import sys
 import time
-from dataclasses import dataclass
-
-import numpy as np
 
 from bridge.config import parse_floats
 from bridge.errors import ConfigError
 from bridge.frames import MissionFrame
 from bridge.guidance import MissionConfig
-from bridge.guidance.metrics import (
-    ETA_D_MIN,
-    RADIAL_ERROR_MAX,
-    SPACING_ERROR_MAX_DEG,
-    metric_series,
-)
+from bridge.mavlink.autopilots import autopilot_for_heartbeat, is_armed
 from bridge.mavlink.codec import MavlinkCodec
+from bridge.teamview import FlightTracker, Status
+
+#: Vehicles not heard for this long (wall seconds) leave the judged team.
+STALE_S = 3.0
+#: HEARTBEAT and GLOBAL_POSITION_INT: all this tool reads.
+WANTED = frozenset({0, 33})
 
 
-@dataclass
-class Track:
-    ne_m: np.ndarray
-    heard_at_s: float
-
-
-def team_metrics(
-    q_ne_m: np.ndarray, target_ne_m: np.ndarray, cfg: MissionConfig
-) -> dict[str, float]:
-    """Metrics of one snapshot q (N, 2) (the project's single definition)."""
-    series = metric_series(q_ne_m[None, :, :], target_ne_m, cfg)
-    keys = ("eta_d", "radial_error", "spacing_error_deg", "min_distance_m")
-    return {k: float(series[k][-1]) for k in keys}
-
-
-def converged(m: dict[str, float]) -> bool:
+def status_line(st: Status, elapsed_s: float, worst_m: float) -> str:
+    assert st.eta_d is not None and st.radial_error is not None
+    assert st.spacing_error_deg is not None and st.min_distance_m is not None
     return (
-        m["eta_d"] >= ETA_D_MIN
-        and m["radial_error"] <= RADIAL_ERROR_MAX
-        and m["spacing_error_deg"] <= SPACING_ERROR_MAX_DEG
+        f"t={elapsed_s:6.1f} s  N={st.seen}  eta_D={st.eta_d:.5f}  "
+        f"radial={100 * st.radial_error:.3f} %  spacing={st.spacing_error_deg:.3f} deg  "
+        f"min_dist={st.min_distance_m:.1f} m (run {worst_m:.1f} m)"
+        + ("  CONVERGED" if st.ok else "")
     )
 
 
@@ -77,10 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     sock.bind(("0.0.0.0", args.gcs_port))
     sock.settimeout(0.1)
     codecs: dict[object, MavlinkCodec] = {}
-    tracks: dict[int, Track] = {}
-    frame: MissionFrame | None = None
-    target = np.zeros(2)
-    worst_m = float("inf")
+    team: FlightTracker | None = None
     t0 = last_print = time.monotonic()
     try:
         while True:
@@ -93,33 +76,37 @@ def main(argv: list[str] | None = None) -> int:
             except TimeoutError:
                 data, addr = b"", None
             codec = codecs.setdefault(addr, MavlinkCodec(250, 190))
-            for msg in codec.parse_buffer(data) if data else []:
+            for msg in codec.parse_buffer(data, wanted=WANTED) if data else []:
+                if msg.get_type() == "HEARTBEAT" and team is not None:
+                    ap = autopilot_for_heartbeat(msg.autopilot)
+                    mode = ap.heartbeat_mode(msg) if ap is not None else None
+                    team.on_heartbeat(msg.get_srcSystem(), mode, is_armed(msg.base_mode))
                 if msg.get_type() != "GLOBAL_POSITION_INT" or msg.lat == 0:
                     continue
-                if frame is None:
-                    home_alt = msg.alt / 1000.0 - msg.relative_alt / 1000.0
-                    frame = MissionFrame(lat, lon, home_alt)
-                    target = frame.to_ne_m(lat, lon)
-                ne = frame.to_ne_m(msg.lat * 1e-7, msg.lon * 1e-7)
-                tracks[msg.get_srcSystem()] = Track(ne, now)
-            live = sorted(s for s, t in tracks.items() if now - t.heard_at_s < 3.0)
-            if len(live) >= 2:
-                q = np.stack([tracks[s].ne_m for s in live])
-                m = team_metrics(q, target, cfg)
-                worst_m = min(worst_m, m["min_distance_m"])
-                done = converged(m) and (not args.vehicles or len(live) == args.vehicles)
-                if now - last_print >= 1.0 or (done and args.until_converged):
-                    last_print = now
-                    print(
-                        f"t={now - t0:6.1f} s  N={len(live)}  eta_D={m['eta_d']:.5f}  "
-                        f"radial={100 * m['radial_error']:.3f} %  "
-                        f"spacing={m['spacing_error_deg']:.3f} deg  "
-                        f"min_dist={m['min_distance_m']:.1f} m (run {worst_m:.1f} m)"
-                        + ("  CONVERGED" if done else ""),
-                        flush=True,
-                    )
-                if done and args.until_converged:
-                    return 0
+                if team is None:
+                    # Mission frame: the target at the first vehicle's home altitude.
+                    frame = MissionFrame(lat, lon, msg.alt / 1000.0 - msg.relative_alt / 1000.0)
+                    team = FlightTracker(
+                        n=args.vehicles, frame=frame, target_ne_m=frame.to_ne_m(lat, lon),
+                        cfg=cfg, altitude_m=0.0, settle_s=0.0, require_airborne=False,
+                        stale_after_s=STALE_S,
+                    )  # fmt: skip
+                team.on_position(
+                    msg.get_srcSystem(), now - t0, msg.lat * 1e-7, msg.lon * 1e-7,
+                    msg.alt / 1000.0, msg.relative_alt / 1000.0,
+                )  # fmt: skip
+            if team is None:
+                continue
+            team.advance(now - t0)
+            st = team.evaluate()
+            if st.eta_d is None:
+                continue
+            done = team.done(st)
+            if now - last_print >= 1.0 or (done and args.until_converged):
+                last_print = now
+                print(status_line(st, now - t0, team.min_distance_seen_m), flush=True)
+            if done and args.until_converged:
+                return 0
     except KeyboardInterrupt:
         return 0
     finally:

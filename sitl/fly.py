@@ -38,10 +38,10 @@ from bridge.flightlog.writer import FlightLogWriter
 from bridge.frames import MissionFrame
 from bridge.mavlink.autopilots import autopilot_for_heartbeat, is_armed
 from bridge.mavlink.codec import MavlinkCodec
+from bridge.teamview import FlightTracker, Status
 from sitl.plan import PEER_PORT_OFFSET, FlightPlan, Ports, plan_flight
 from sitl.scenario import Scenario, load_scenario
 from sitl.supervisor import Supervisor, stderr_echo
-from sitl.tracker import FlightTracker, Status
 
 # The harness's own MAVLink identity on the GCS link (a ground station's usual id).
 GCS_SYSID = 255

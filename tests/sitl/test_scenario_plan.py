@@ -11,9 +11,9 @@ import pytest
 from bridge.config import config_from_scenario
 from bridge.errors import ConfigError
 from bridge.frames import MissionFrame
+from bridge.teamview import FlightTracker
 from sitl.plan import Ports, plan_flight
 from sitl.scenario import load_scenario, parse_scenario
-from sitl.tracker import FlightTracker
 
 SCENARIOS = sorted(Path(__file__).parents[2].joinpath("sitl", "scenarios").glob("*.toml"))
 

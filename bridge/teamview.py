@@ -1,12 +1,15 @@
-"""What the harness sees of a flight, from the mock's GCS stream: a pure state machine.
+"""A team seen from a ground station: a pure state machine over GCS telemetry.
 
-Fed with decoded HEARTBEAT and GLOBAL_POSITION_INT messages and the simulation time
-they carry; says when the mission criteria (guidance.md Sec. 5, the sweep's success
-rule) have held for the settle time. Uses the one metrics implementation.
+Fed with decoded HEARTBEAT and GLOBAL_POSITION_INT fields and the time they carry
+(simulation time from ``time_boot_ms`` in the harness, wall time in ``bridge.watch``);
+says when the mission criteria (guidance.md Sec. 5, the sweep's success rule) have held
+for the settle time. Uses the one metrics implementation. ``nf-sitl fly`` and
+``python -m bridge.watch`` both judge with it.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,12 +60,14 @@ class Status:
 class FlightTracker:
     """Latest position per vehicle, the running minimum distance, the criteria clock."""
 
-    n: int
+    n: int  # expected team size; 0 = judge whoever is heard (at least 2)
     frame: MissionFrame
     target_ne_m: Array
     cfg: MissionConfig
     altitude_m: float
     settle_s: float
+    require_airborne: bool = True  # armed and above half the mission altitude
+    stale_after_s: float = math.inf  # forget a vehicle not heard for this long
     vehicles: dict[int, VehicleView] = field(default_factory=dict)
     min_distance_seen_m: float = float("inf")
     _ok_since: float | None = None
@@ -83,16 +88,27 @@ class FlightTracker:
             q = np.stack([x.ned_m[:2] for x in self.vehicles.values()])
             self.min_distance_seen_m = min(self.min_distance_seen_m, float(min_pair_distance_m(q)))
 
+    def advance(self, now_s: float) -> None:
+        """Move the clock without a sample (so silent vehicles go stale)."""
+        self.sim_time_s = max(self.sim_time_s, now_s)
+
     def on_heartbeat(self, sysid: int, mode: str | None, armed: bool) -> None:
         v = self.vehicles.get(sysid)
         if v is not None:
             v.mode, v.armed = mode, armed
 
     def evaluate(self) -> Status:
-        vs = sorted(self.vehicles.values(), key=lambda v: v.sysid)
+        vs = sorted(
+            (
+                v
+                for v in self.vehicles.values()
+                if self.sim_time_s - v.sim_time_s <= self.stale_after_s
+            ),
+            key=lambda v: v.sysid,
+        )
         modes = {v.sysid: v.mode for v in vs}
         airborne = sum(1 for v in vs if v.armed and v.rel_alt_m > 0.5 * self.altitude_m)
-        if len(vs) < self.n:
+        if len(vs) < max(self.n, 2 if self.n == 0 else 1):
             self._ok_since = None
             return Status(
                 self.sim_time_s, len(vs), airborne, None, None, None, None, False, 0.0, modes
@@ -101,9 +117,9 @@ class FlightTracker:
         eta = float(eta_d(q, self.target_ne_m, self.cfg))
         rad = float(radial_error(q, self.target_ne_m, self.cfg))
         sp = float(spacing_error_deg(q, self.target_ne_m))
-        mind = float(min_pair_distance_m(q)) if self.n > 1 else float("inf")
+        mind = float(min_pair_distance_m(q)) if len(vs) > 1 else float("inf")
         ok = (
-            airborne == self.n
+            (airborne == len(vs) or not self.require_airborne)
             and eta >= ETA_D_MIN
             and rad <= RADIAL_ERROR_MAX
             and sp <= SPACING_ERROR_MAX_DEG
