@@ -221,7 +221,10 @@ def test_signal_handler_close_finalizes_the_file(tmp_path: Path, sig: signal.Sig
             proc.kill()
             proc.wait(timeout=10)
     assert proc.returncode == 0, err.decode()
-    assert int(out.decode().strip()) <= 1  # at most the write that was interrupted
+    # A close that lands inside a write completes at the end of that write; whatever the
+    # loop body still writes after the close is dropped and counted. Each iteration writes
+    # three messages (state, pose, event), so at most one iteration's worth is dropped.
+    assert int(out.decode().strip()) <= 3
     with open(path, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()  # footer and summary present: finalized
