@@ -28,10 +28,8 @@ Behaviour reproduced (see docs/mock_autopilot.md for the full table):
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
-import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -39,14 +37,13 @@ from typing import Any
 from bridge.mavlink.autopilots import (
     MAV_FRAME_BODY_NED,
     MAV_FRAME_BODY_OFFSET_NED,
-    TYPE_MASK_POSITION,
     SetpointKind,
     classify_type_mask,
     uses_yaw,
     uses_yaw_rate,
 )
 from bridge.mavlink.codec import mavlink2
-from mock_autopilot import physics
+from mock_autopilot import physics, telemetry
 from mock_autopilot.geodesy import NedToGeodetic
 from mock_autopilot.params import ParamStore, decode_param, encode_param
 from mock_autopilot.personality import Personality
@@ -68,38 +65,6 @@ CMD_DO_SET_MODE, CMD_ARM_DISARM = 176, 400
 CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL = 510, 511
 CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES = 512, 520
 FORCE_MAGIC = 21196
-
-MAV_TYPE_QUADROTOR = 2
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
-
-_SENSORS = (
-    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-)
-_GPS = mavlink2.MAV_SYS_STATUS_SENSOR_GPS
-_PREARM = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
-
-_EKF_READY = (
-    mavlink2.EKF_ATTITUDE
-    | mavlink2.EKF_VELOCITY_HORIZ
-    | mavlink2.EKF_VELOCITY_VERT
-    | mavlink2.EKF_POS_HORIZ_REL
-    | mavlink2.EKF_POS_HORIZ_ABS
-    | mavlink2.EKF_POS_VERT_ABS
-    | mavlink2.EKF_PRED_POS_HORIZ_REL
-    | mavlink2.EKF_PRED_POS_HORIZ_ABS
-)
-_EKF_INIT = (
-    mavlink2.EKF_ATTITUDE
-    | mavlink2.EKF_VELOCITY_VERT
-    | mavlink2.EKF_POS_VERT_ABS
-    | mavlink2.EKF_CONST_POS_MODE
-)
 
 #: Integration grid (simulated s): physics is advanced in steps ending on multiples of
 #: this, whatever the wall-clock tick pattern, so --speed does not change the result.
@@ -247,8 +212,8 @@ class Vehicle:
         noise: tuple[float, float, float] | None = None
         for name in self.streams.due(now_s):
             if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") and noise is None:
-                noise = self._noise()
-            built = self._build(name, now_s, noise)
+                noise = telemetry.position_noise(self.cfg, self.time_boot_ms)
+            built = telemetry.build(self, name, now_s, noise)
             if built is not None:
                 self._outbox.append(built)
         return self._flush()
@@ -542,7 +507,7 @@ class Vehicle:
         if command == CMD_REQUEST_MESSAGE:
             return self._cmd_request_message(p, now_s)
         if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._outbox.append(self._autopilot_version())
+            self._outbox.append(telemetry.autopilot_version(self))
             return ACCEPTED
         self._say(SEV_WARNING, f"Command {command} unsupported")
         return UNSUPPORTED
@@ -671,10 +636,10 @@ class Vehicle:
     def _cmd_request_message(self, p: tuple[float, ...], now_s: float) -> int:
         name = _message_name(p[0])
         if name == "AUTOPILOT_VERSION":
-            self._outbox.append(self._autopilot_version())
+            self._outbox.append(telemetry.autopilot_version(self))
             return ACCEPTED
         if name is not None and self.streams.knows(name):
-            built = self._build(name, now_s, None)
+            built = telemetry.build(self, name, now_s, None)
             if built is None:
                 return DENIED
             self._outbox.append(built)
@@ -842,137 +807,6 @@ class Vehicle:
         out, self._outbox = self._outbox, []
         return out
 
-    def _noise(self) -> tuple[float, float, float]:
-        """Gaussian position noise as a pure function of (seed, instance, time_boot_ms).
-
-        Counter-based rather than a stream of draws, so a report at a given simulated
-        time carries the same noise at any --speed and however the ticks fell.
-        """
-        sigma = self.cfg.pos_noise_m
-        if sigma <= 0.0:
-            return (0.0, 0.0, 0.0)
-        key = f"{self.cfg.seed}/{self.cfg.instance}/{self.time_boot_ms}".encode()
-        u = struct.unpack("<4I", hashlib.blake2b(key, digest_size=16).digest())
-        u1, u2, u3, u4 = ((x + 0.5) / 4294967296.0 for x in u)  # in (0, 1)
-        r1 = sigma * math.sqrt(-2.0 * math.log(u1))
-        r2 = sigma * math.sqrt(-2.0 * math.log(u3))
-        return (r1 * math.cos(2 * math.pi * u2), r1 * math.sin(2 * math.pi * u2),
-                r2 * math.cos(2 * math.pi * u4))  # fmt: skip
-
-    def _build(self, name: str, now_s: float, noise: tuple[float, float, float] | None) -> Msg:
-        t_ms = self.time_boot_ms
-        s = self.state
-        if name == "HEARTBEAT":
-            return mavlink2.MAVLink_heartbeat_message(
-                MAV_TYPE_QUADROTOR,
-                self.ap.mav_autopilot,
-                self.ap.base_mode(self.armed, self.mode),
-                self.ap.custom_mode(self.mode),
-                MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY,
-                3,
-            )
-        if name == "SYS_STATUS":
-            ready = self.ekf_ready(now_s)
-            present = _SENSORS | _GPS
-            health = _SENSORS | (_GPS if ready else 0) | (_PREARM if ready else 0)
-            return mavlink2.MAVLink_sys_status_message(
-                present, present, health, 200, 16200, 500, 100, 0, 0, 0, 0, 0, 0
-            )
-        if name == "EXTENDED_SYS_STATE":
-            return mavlink2.MAVLink_extended_sys_state_message(0, int(self.landed))
-        n0, e0, d0 = noise if noise is not None else (0.0, 0.0, 0.0)
-        if name == "LOCAL_POSITION_NED":
-            return mavlink2.MAVLink_local_position_ned_message(
-                t_ms, s.north_m + n0, s.east_m + e0, s.down_m + d0, s.vn_m_s, s.ve_m_s, s.vd_m_s
-            )
-        if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = self._geo.convert(s.north_m + n0, s.east_m + e0, s.down_m + d0)
-            hdg = round(math.degrees(s.yaw_rad) % 360.0 * 100.0) % 36000
-            return mavlink2.MAVLink_global_position_int_message(
-                t_ms,
-                round(float(lat) * 1e7),
-                round(float(lon) * 1e7),
-                round(float(alt) * 1000.0),
-                round(-(s.down_m + d0) * 1000.0),
-                _clamp_i16(s.vn_m_s * 100.0),
-                _clamp_i16(s.ve_m_s * 100.0),
-                _clamp_i16(s.vd_m_s * 100.0),
-                hdg,
-            )
-        if name == "ATTITUDE":
-            return mavlink2.MAVLink_attitude_message(t_ms, 0.0, 0.0, s.yaw_rad, 0.0, 0.0, 0.0)
-        if name == "POSITION_TARGET_LOCAL_NED":
-            return self._position_target(t_ms)
-        if name == "HOME_POSITION":
-            return mavlink2.MAVLink_home_position_message(
-                round(self.cfg.home_lat_deg * 1e7),
-                round(self.cfg.home_lon_deg * 1e7),
-                round(self.cfg.home_alt_m * 1000.0),
-                0.0,
-                0.0,
-                0.0,
-                [1.0, 0.0, 0.0, 0.0],
-                0.0,
-                0.0,
-                0.0,
-                round((now_s - self.boot_s) * 1e6),
-            )
-        if name == "SYSTEM_TIME":
-            unix_us = self.cfg.unix_start_us + round((now_s - self.boot_s) * 1e6)
-            return mavlink2.MAVLink_system_time_message(unix_us, t_ms)
-        if name == "EKF_STATUS_REPORT":
-            flags = _EKF_READY if self.ekf_ready(now_s) else _EKF_INIT
-            return mavlink2.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
-        return None
-
-    def _position_target(self, t_ms: int) -> Msg:
-        sp = self.setpoint
-        if sp is not None and self.mode == self.ap.offboard_mode:
-            return mavlink2.MAVLink_position_target_local_ned_message(
-                t_ms,
-                1,
-                sp.type_mask,
-                *sp.pos_ned_m,
-                *sp.vel_ned_m_s,
-                0.0,
-                0.0,
-                0.0,
-                sp.yaw_rad if sp.yaw_rad is not None else 0.0,
-                sp.yaw_rate_rad_s,
-            )
-        h = self.hold
-        return mavlink2.MAVLink_position_target_local_ned_message(
-            t_ms, 1, TYPE_MASK_POSITION, h.north_m, h.east_m, h.down_m, 0, 0, 0, 0, 0, 0, 0, 0
-        )
-
-    def _autopilot_version(self) -> Msg:
-        caps = (
-            mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-            | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-        )
-        caps |= (
-            mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            if self.p.param_bytewise
-            else mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-        )
-        return mavlink2.MAVLink_autopilot_version_message(
-            caps,
-            self.p.flight_sw_version,
-            0,
-            0,
-            0,
-            [0] * 8,
-            [0] * 8,
-            [0] * 8,
-            self.p.vendor_id,
-            self.p.product_id,
-            0x4D4F434B00000000 | self.cfg.sysid,  # "MOCK" + sysid
-        )
-
 
 def _message_name(msg_id: float) -> str | None:
     if not math.isfinite(msg_id) or msg_id != int(msg_id):
@@ -990,7 +824,3 @@ def _param_name(raw: Any) -> str:
 def _rotate_yaw(v: tuple[float, float, float], yaw_rad: float) -> tuple[float, float, float]:
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
-
-
-def _clamp_i16(x: float) -> int:
-    return max(-32768, min(32767, round(x)))

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.mavlink.codec import MavlinkCodec
+from mock_autopilot import telemetry
 
 MOCK = [sys.executable, "-m", "mock_autopilot.cli"]
 
@@ -198,7 +199,7 @@ class CoreSim:
         return msgs
 
     def heartbeat_mode(self) -> str | None:
-        hb = self.vehicle._build("HEARTBEAT", self.t, None)
+        hb = telemetry.build(self.vehicle, "HEARTBEAT", self.t, None)
         return self.vehicle.ap.heartbeat_mode(hb)
 
     def texts(self) -> list[str]:
