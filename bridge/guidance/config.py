@@ -55,6 +55,7 @@ class MissionConfig:
     k: float = 2.0
     kappa: float = 1.0
     spacing_power: float = 3.0
+    spacing_linear: float = 0.1
     tau_s: float = 1.0
     b1: float = 0.1
     sigma0_m2: float = 1.0
@@ -85,6 +86,8 @@ class MissionConfig:
                 self.spacing_power,
                 "must be 2 or 3 (the one-sided hinge ((d_N^2 - d^2) / d_N^2)^p)",
             )
+        if self.spacing_linear < 0:
+            raise ConfigError("spacing_linear", self.spacing_linear, "must be >= 0")
         if self.k <= 1:
             raise ConfigError("k", self.k, "must be > 1", "the usual choice is 2")
         if self.sensing_radius_m <= self.collision_radius_m:

@@ -5,7 +5,7 @@ Reconstruction of the paper's Sec. 3 (missing from our excerpt) after its refs
 
     phi_i   = gamma_i / (gamma_i^k + G_i)^(1/k)                      (NF)
     gamma_i = ((r_i^2 - b2^2) / b2^2)^2 + kappa sum_j s(d_ij)        (goal)
-    s(d)    = ((d_N^2 - d^2) / d_N^2)^3 for d < d_N, else 0          (N >= 3)
+    s(d)    = u^p + eps u^2, u = (d_N^2 - d^2) / d_N^2, for d < d_N, else 0   (N >= 3)
     s(d)    = ((d_N^2 - d^2) / d_N^2)^2                              (N = 2, two-sided)
     G_i     = prod_j c(d_ij),  c = 1 - (1 - t)^3,
               t = clip((d^2 - delta_1^2) / (R_s^2 - delta_1^2), 0, 1)  (obstacle)
@@ -27,6 +27,14 @@ Control law (guidance.md Sec. 3 suggests speed v_max min(1, phi / phi_eps)):
     u_i = -D_i / |D_i| * min(v_max, L_i / tau)
     L_i = sqrt((r_i - b2)^2 + kappa sum_j h(d_ij)^2),   h = max(0, d_N - d) (N >= 3),
                                                      h = d_N - d          (N = 2)
+
+p = 3 (``spacing_power``) is the reference hinge; the small square term (``spacing_linear``
+eps = 0.1) keeps the spacing gradient linear in the error close to the goal. Without it
+the spacing gradient vanishes like the square of the error while the radial one is
+linear, so centimetres of position quantisation or noise in r_i outweigh a metre of
+spacing error in the direction D_i and the last degree of spacing takes tens of seconds
+in flight (docs/guidance.md has the measurements). Far from the goal u^3 dominates, so
+crowded teams still squeeze onto the circle as with the pure cubic.
 
 L_i is the distance still to go, in metres. Near the goal phi grows like the cube
 of the spacing error, so phi-scheduled speed makes the last metres crawl (the
@@ -108,8 +116,8 @@ def field(
             h = np.where(valid, dn - np.sqrt(dist2), 0.0)
         else:
             u = np.where(valid & (u > 0.0), u, 0.0)
-            p = cfg.spacing_power
-            s, ds_du = u**p, p * u ** (p - 1)
+            p, eps = cfg.spacing_power, cfg.spacing_linear
+            s, ds_du = u**p + eps * u**2, p * u ** (p - 1) + 2.0 * eps * u
             h = np.where(valid, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
         gamma = gamma + cfg.kappa * s.sum(axis=-1)
         # du/dq_i = -2 (q_i - q_j) / d_N^2

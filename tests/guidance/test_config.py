@@ -25,6 +25,7 @@ from bridge.guidance import MissionConfig, slot_chord_m
         ("sigma0_m2", 0.0),
         ("tau_s", 0.0),
         ("spacing_power", 4.0),
+        ("spacing_linear", -0.1),
         ("sensing_radius_m", 4.0),
         ("radius_m", "50"),
     ],

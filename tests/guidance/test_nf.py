@@ -36,10 +36,13 @@ def phi_of_vehicle(q: np.ndarray, i: int, cfg: MissionConfig = CFG) -> float:
 @given(
     st.integers(1, 8).flatmap(lambda n: arrays(np.float64, (n, 2), elements=coords)),
     st.sampled_from([2.0, 3.0]),
+    st.sampled_from([0.0, 0.1, 1.0]),
 )
-def test_analytic_gradient_equals_central_differences(q: np.ndarray, power: float) -> None:
+def test_analytic_gradient_equals_central_differences(
+    q: np.ndarray, power: float, linear: float
+) -> None:
     assume(len(q) == 1 or separated(q, 0.5))
-    cfg = MissionConfig(spacing_power=power)
+    cfg = MissionConfig(spacing_power=power, spacing_linear=linear)
     f = team_field(q, np.zeros(2), cfg)
     h = 1e-4
     for i in range(len(q)):
