@@ -31,7 +31,9 @@ __all__ = [
     "MAVLINK2_MAGIC",
     "MavlinkCodec",
     "Message",
+    "datagram_frames",
     "datagram_msgids",
+    "frame_msgid",
     "is_mavlink2",
     "mavlink2",
 ]
@@ -161,29 +163,40 @@ class MavlinkCodec:
         self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
 
 
-def datagram_msgids(data: bytes) -> tuple[int, ...] | None:
-    """Message ids of the frames a datagram holds, read from the headers alone.
+def datagram_frames(data: bytes) -> tuple[bytes, ...] | None:
+    """The MAVLink 1/2 frames a datagram holds, cut by their headers' length fields.
 
-    ``None`` unless ``data`` is exactly a sequence of complete MAVLink 1/2 frames (by
-    their length fields; CRCs are not checked). MAVLink 2 header: magic, len,
-    incompat_flags (bit 0: signed, 13 more bytes), compat_flags, seq, sysid, compid,
-    msgid (3 bytes little-endian); then payload and 2 CRC bytes. MAVLink 1: magic, len,
-    seq, sysid, compid, msgid; payload; CRC.
+    ``None`` unless ``data`` is exactly a sequence of complete frames (CRCs are not
+    checked). MAVLink 2 header: magic, len, incompat_flags (bit 0: signed, 13 more bytes),
+    compat_flags, seq, sysid, compid, msgid (3 bytes little-endian); then payload and 2 CRC
+    bytes. MAVLink 1: magic, len, seq, sysid, compid, msgid; payload; CRC.
     """
-    ids: list[int] = []
+    frames: list[bytes] = []
     i, n = 0, len(data)
     while i < n:
         magic = data[i]
         if magic == MAVLINK2_MAGIC and i + 10 <= n:
             size = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-            ids.append(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
         elif magic == MAVLINK1_MAGIC and i + 6 <= n:
             size = 8 + data[i + 1]
-            ids.append(data[i + 5])
         else:
             return None
+        frames.append(data[i : i + size])
         i += size
-    return tuple(ids) if i == n and ids else None
+    return tuple(frames) if i == n and frames else None
+
+
+def frame_msgid(frame: bytes) -> int:
+    """Message id from one frame's header (MAVLink 2: 3 bytes at 7; MAVLink 1: byte 5)."""
+    if frame[0] == MAVLINK2_MAGIC:
+        return frame[7] | frame[8] << 8 | frame[9] << 16
+    return frame[5]
+
+
+def datagram_msgids(data: bytes) -> tuple[int, ...] | None:
+    """Message ids of the frames of ``datagram_frames(data)``, from the headers alone."""
+    frames = datagram_frames(data)
+    return None if frames is None else tuple(frame_msgid(f) for f in frames)
 
 
 def is_mavlink2(msg: Any) -> bool:

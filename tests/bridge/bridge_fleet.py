@@ -24,7 +24,7 @@ from bridge.frames import MissionFrame
 from bridge.guidance import MissionConfig
 from bridge.guidance.metrics import metric_series
 from bridge.mavlink.autopilots import AUTOPILOTS
-from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.codec import MavlinkCodec, datagram_frames, frame_msgid
 
 BIN = Path(sys.executable).parent
 HOME = (47.397742, 8.545594, 488.0)
@@ -327,23 +327,6 @@ class Fleet:
         return path.read_text(errors="replace") if path.exists() else ""
 
 
-def split_frames(data: bytes) -> list[bytes]:
-    """Raw MAVLink 2 frames of one datagram (header 10, CRC 2, signature 13 if flagged)."""
-    out = []
-    i = 0
-    while i + 12 <= len(data):
-        if data[i] != 0xFD:
-            break
-        size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-        out.append(data[i : i + size])
-        i += size
-    return out
-
-
-def frame_msgid(frame: bytes) -> int:
-    return frame[7] | frame[8] << 8 | frame[9] << 16
-
-
 class LinkProxy:
     """UDP man in the middle between one mock vehicle and its bridge, misbehaving on demand.
 
@@ -383,7 +366,7 @@ class LinkProxy:
                 if self.drop_all:
                     continue
                 if s is self.a:
-                    frames = [f for f in split_frames(data)
+                    frames = [f for f in datagram_frames(data) or ()
                               if frame_msgid(f) not in self.drop_to_bridge]  # fmt: skip
                     if frames:
                         self.b.sendto(b"".join(frames), self.bridge_addr)
