@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,8 +27,12 @@ from bridge.guidance.metrics import (
     radial_error,
     spacing_error_deg,
 )
+from bridge.mavlink.autopilots import autopilot_for_heartbeat, is_armed
 
 Array = NDArray[np.float64]
+
+#: The messages a team view reads: HEARTBEAT (0) and GLOBAL_POSITION_INT (33).
+TRACKED_MSGIDS = frozenset({0, 33})
 
 
 @dataclass
@@ -87,6 +92,29 @@ class FlightTracker:
         if len(self.vehicles) >= 2:
             q = np.stack([x.ned_m[:2] for x in self.vehicles.values()])
             self.min_distance_seen_m = min(self.min_distance_seen_m, float(min_pair_distance_m(q)))
+
+    def on_message(self, msg: Any, time_s: float | None = None) -> None:
+        """Feed one decoded MAVLink message (others are ignored).
+
+        GLOBAL_POSITION_INT is stamped with ``time_s``, or with its own time_boot_ms
+        when None; one without a fix (lat = lon = 0) is skipped. HEARTBEAT counts only
+        from the autopilot (component 1).
+        """
+        kind = msg.get_type()
+        sysid = msg.get_srcSystem()
+        if kind == "GLOBAL_POSITION_INT" and (msg.lat or msg.lon):
+            self.on_position(
+                sysid,
+                msg.time_boot_ms / 1000.0 if time_s is None else time_s,
+                msg.lat * 1e-7,
+                msg.lon * 1e-7,
+                msg.alt / 1000.0,
+                msg.relative_alt / 1000.0,
+            )
+        elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            ap = autopilot_for_heartbeat(msg.autopilot)
+            mode = ap.heartbeat_mode(msg) if ap is not None else None
+            self.on_heartbeat(sysid, mode, is_armed(msg.base_mode))
 
     def advance(self, now_s: float) -> None:
         """Move the clock without a sample (so silent vehicles go stale)."""

@@ -20,14 +20,11 @@ from bridge.config import parse_floats
 from bridge.errors import ConfigError
 from bridge.frames import MissionFrame
 from bridge.guidance import MissionConfig
-from bridge.mavlink.autopilots import autopilot_for_heartbeat, is_armed
 from bridge.mavlink.codec import MavlinkCodec
-from bridge.teamview import FlightTracker, Status
+from bridge.teamview import TRACKED_MSGIDS, FlightTracker, Status
 
 #: Vehicles not heard for this long (wall seconds) leave the judged team.
 STALE_S = 3.0
-#: HEARTBEAT and GLOBAL_POSITION_INT: all this tool reads.
-WANTED = frozenset({0, 33})
 
 
 def status_line(st: Status, elapsed_s: float, worst_m: float) -> str:
@@ -76,14 +73,8 @@ def main(argv: list[str] | None = None) -> int:
             except TimeoutError:
                 data, addr = b"", None
             codec = codecs.setdefault(addr, MavlinkCodec(250, 190))
-            for msg in codec.parse_buffer(data, wanted=WANTED) if data else []:
-                if msg.get_type() == "HEARTBEAT" and team is not None:
-                    ap = autopilot_for_heartbeat(msg.autopilot)
-                    mode = ap.heartbeat_mode(msg) if ap is not None else None
-                    team.on_heartbeat(msg.get_srcSystem(), mode, is_armed(msg.base_mode))
-                if msg.get_type() != "GLOBAL_POSITION_INT" or msg.lat == 0:
-                    continue
-                if team is None:
+            for msg in codec.parse_buffer(data, wanted=TRACKED_MSGIDS) if data else []:
+                if team is None and msg.get_type() == "GLOBAL_POSITION_INT" and msg.lat:
                     # Mission frame: the target at the first vehicle's home altitude.
                     frame = MissionFrame(lat, lon, msg.alt / 1000.0 - msg.relative_alt / 1000.0)
                     team = FlightTracker(
@@ -91,10 +82,8 @@ def main(argv: list[str] | None = None) -> int:
                         cfg=cfg, altitude_m=0.0, settle_s=0.0, require_airborne=False,
                         stale_after_s=STALE_S,
                     )  # fmt: skip
-                team.on_position(
-                    msg.get_srcSystem(), now - t0, msg.lat * 1e-7, msg.lon * 1e-7,
-                    msg.alt / 1000.0, msg.relative_alt / 1000.0,
-                )  # fmt: skip
+                if team is not None:
+                    team.on_message(msg, now - t0)  # wall time since the watch started
             if team is None:
                 continue
             team.advance(now - t0)

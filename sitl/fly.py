@@ -36,17 +36,14 @@ from bridge.flightlog.plot import plot_analysis
 from bridge.flightlog.reader import read_log
 from bridge.flightlog.writer import FlightLogWriter
 from bridge.frames import MissionFrame
-from bridge.mavlink.autopilots import autopilot_for_heartbeat, is_armed
 from bridge.mavlink.codec import MavlinkCodec
-from bridge.teamview import FlightTracker, Status
+from bridge.teamview import TRACKED_MSGIDS, FlightTracker, Status
 from sitl.plan import PEER_PORT_OFFSET, FlightPlan, Ports, plan_flight
 from sitl.scenario import Scenario, load_scenario
 from sitl.supervisor import Supervisor, stderr_echo
 
 # The harness's own MAVLink identity on the GCS link (a ground station's usual id).
 GCS_SYSID = 255
-# All the harness reads of the GCS stream: HEARTBEAT and GLOBAL_POSITION_INT.
-TRACKED_MSGIDS = frozenset({0, 33})
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -98,21 +95,7 @@ class GcsProtocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         for msg in self.codec.parse_buffer(data, wanted=TRACKED_MSGIDS):
-            kind = msg.get_type()
-            sysid = msg.get_srcSystem()
-            if kind == "GLOBAL_POSITION_INT":
-                self.tracker.on_position(
-                    sysid,
-                    msg.time_boot_ms / 1000.0,
-                    msg.lat * 1e-7,
-                    msg.lon * 1e-7,
-                    msg.alt / 1000.0,
-                    msg.relative_alt / 1000.0,
-                )
-            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                ap = autopilot_for_heartbeat(msg.autopilot)
-                mode = ap.heartbeat_mode(msg) if ap is not None else None
-                self.tracker.on_heartbeat(sysid, mode, is_armed(msg.base_mode))
+            self.tracker.on_message(msg)  # simulation time from time_boot_ms
 
 
 def _fmt(v: float | None, spec: str) -> str:

@@ -92,7 +92,7 @@ def render_table(rows: list[dict[str, Any]], console: Console) -> None:
 
 
 @contextmanager
-def _progress(enabled: bool, total: int) -> Iterator[Any]:
+def _progress(enabled: bool) -> Iterator[Any]:
     if not enabled:
         yield None
         return
@@ -121,7 +121,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         cfg.check_team(n)
     rows = []
     show = not args.json and sys.stderr.isatty()
-    with _progress(show, len(methods) * len(counts)) as bar:
+    with _progress(show) as bar:
         for method in methods:
             for n in counts:
                 task = bar.add_task(f"{method} N={n}", total=1.0) if bar else None

@@ -111,3 +111,28 @@ def test_watchdogs_scale_with_speed_unless_strict(tmp_path: Path) -> None:
     assert "GUID_TIMEOUT=12" in plan_flight(ardu, ports, tmp_path, 1).mock.argv
     strict = plan_flight(load_scenario(None).with_overrides(speed=10.0), ports, tmp_path, 1, True)
     assert "--param" not in strict.mock.argv and "--link-timeout" not in strict.bridges[0].argv
+
+
+def test_tracker_reads_decoded_mavlink_messages() -> None:
+    from bridge.mavlink.codec import MavlinkCodec
+
+    frame = MissionFrame(47.4, 8.5, 488.0)
+    tr = FlightTracker(2, frame, np.zeros(2), load_scenario(None).mission_config(), 20.0, 0.0)
+    rx = MavlinkCodec(255, 190)
+    for sysid, east in ((1, 50.0), (2, -50.0)):
+        tx = MavlinkCodec(sysid, 1)
+        lat, lon, alt = frame.to_geodetic(0.0, east, -20.0)
+        gpi = tx.mav.global_position_int_encode(
+            12_000, round(lat * 1e7), round(lon * 1e7), round(alt * 1e3), 20_000, 0, 0, 0, 0
+        )
+        nofix = tx.mav.global_position_int_encode(13_000, 0, 0, 0, 0, 0, 0, 0, 0)
+        hb = tx.mav.heartbeat_encode(2, 12, 129, 393216, 4, 3)  # armed, OFFBOARD
+        onboard = MavlinkCodec(sysid, 191)
+        other = onboard.mav.heartbeat_encode(18, 8, 0, 0, 4, 3)  # not the autopilot
+        for raw in (tx.encode(gpi), tx.encode(hb), tx.encode(nofix), onboard.encode(other)):
+            for msg in rx.parse_buffer(raw):
+                tr.on_message(msg)
+    st = tr.evaluate()
+    assert st.sim_time_s == pytest.approx(12.0)  # from time_boot_ms; the no-fix one skipped
+    assert st.seen == 2 and st.airborne == 2 and st.modes == {1: "OFFBOARD", 2: "OFFBOARD"}
+    assert st.min_distance_m == pytest.approx(100.0, abs=0.05)
