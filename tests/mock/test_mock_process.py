@@ -9,6 +9,7 @@ import subprocess
 import time
 from typing import Any
 
+import numpy as np
 import pymap3d
 import pytest
 from mock_helpers import MOCK, Client, free_base_port
@@ -113,8 +114,13 @@ def test_acks_are_fast_and_garbage_does_not_disturb(mock_process: Any, client_fa
     assert c.command(511, 32, 100_000).result == ACCEPTED
     c.poll(0.2)
     stamps = [m.time_boot_ms for m in c.poll(2.0) if m.get_type() == "LOCAL_POSITION_NED"]
-    span_s = (stamps[-1] - stamps[0]) * 1e-3
-    assert (len(stamps) - 1) / span_s == pytest.approx(10.0, rel=0.05)
+    # The schedule runs on simulated time, so the typical gap between stamps is the
+    # interval asked for. A late wall-clock tick (a loaded machine) re-phases the stream
+    # and drops a message rather than bursting, so judge by the median gap, not the count.
+    gaps_ms = np.diff(stamps)
+    assert len(gaps_ms) >= 10
+    assert float(np.median(gaps_ms)) == pytest.approx(100.0, abs=5.0)
+    assert len(stamps) <= 22  # 2 s at 10 Hz: no burst of catch-up messages
 
 
 def _fly_px4(base: int, speed: float, client: Client) -> dict[str, Any]:
