@@ -87,13 +87,18 @@ def field(
     target_ne_m: Array,
     n_team: int,
     cfg: MissionConfig,
+    spacing: Mask | None = None,
 ) -> NFField:
     """Evaluate phi_i and its gradient for one or many vehicles at once.
 
     own_ne_m: (..., 2); others_ne_m: (..., M, 2); valid: (..., M) marks which of
     the M entries are real neighbours (False for padding or the vehicle itself);
     target_ne_m broadcasts against own_ne_m. n_team sets the spacing parameter.
+    spacing: (..., M), default ``valid``: which valid entries are team members that
+    take part in the spacing term. A valid entry outside it is an obstacle only (it
+    enters G_i, not gamma_i): a peer that fell silent, kept where it was last heard.
     """
+    team = valid if spacing is None else valid & spacing
     b2 = cfg.radius_m
     d_t = own_ne_m - target_ne_m
     r2 = np.sum(d_t**2, axis=-1)
@@ -111,14 +116,14 @@ def field(
         dn2 = dn**2
         u = (dn2 - dist2) / dn2
         if n_team == 2:
-            u = np.where(valid, u, 0.0)
+            u = np.where(team, u, 0.0)
             s, ds_du = u**2, 2.0 * u
-            h = np.where(valid, dn - np.sqrt(dist2), 0.0)
+            h = np.where(team, dn - np.sqrt(dist2), 0.0)
         else:
-            u = np.where(valid & (u > 0.0), u, 0.0)
+            u = np.where(team & (u > 0.0), u, 0.0)
             p, eps = cfg.spacing_power, cfg.spacing_linear
             s, ds_du = u**p + eps * u**2, p * u ** (p - 1) + 2.0 * eps * u
-            h = np.where(valid, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
+            h = np.where(team, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
         gamma = gamma + cfg.kappa * s.sum(axis=-1)
         # du/dq_i = -2 (q_i - q_j) / d_N^2
         grad_gamma = grad_gamma + cfg.kappa * np.sum(
@@ -193,19 +198,29 @@ class NFStep:
 
 
 def nf_step(
-    own_ne_m: Array, neighbours_ne_m: Array, target_ne_m: Array, cfg: MissionConfig
+    own_ne_m: Array,
+    neighbours_ne_m: Array,
+    target_ne_m: Array,
+    cfg: MissionConfig,
+    obstacles_ne_m: Array | None = None,
 ) -> NFStep:
     """The decentralized law for one vehicle: its position, the neighbours it hears.
 
     own_ne_m: (2,); neighbours_ne_m: (M, 2), M >= 0; target_ne_m: (2,). The team
     size used for the spacing parameter is M + 1, so it adapts when peers come and go.
+    obstacles_ne_m: (K, 2), K >= 0: positions to avoid that are not team members (peers
+    that fell silent, where they were last heard); they enter only the collision term.
     """
     own = np.asarray(own_ne_m, dtype=np.float64).reshape(2)
     nbrs = np.asarray(neighbours_ne_m, dtype=np.float64).reshape(-1, 2)
     target = np.asarray(target_ne_m, dtype=np.float64).reshape(2)
+    obs = np.zeros((0, 2)) if obstacles_ne_m is None else np.asarray(obstacles_ne_m)
+    obs = obs.astype(np.float64).reshape(-1, 2)
     n_team = nbrs.shape[0] + 1
-    valid = np.ones(nbrs.shape[0], dtype=bool)
-    f = field(own, nbrs, valid, target, n_team, cfg)
+    others = np.concatenate([nbrs, obs])
+    valid = np.ones(others.shape[0], dtype=bool)
+    team = np.arange(others.shape[0]) < nbrs.shape[0]
+    f = field(own, others, valid, target, n_team, cfg, spacing=team)
     vel = speed_scheduled(f.descent, f.goal_distance_m, cfg)
     return NFStep(
         vel_ne_m_s=vel,

@@ -163,6 +163,28 @@ def test_lone_vehicle_goes_to_the_circle_and_spacing_adapts_to_neighbours() -> N
     assert three.phi > 0.0  # 90 deg is too close for a team of three
 
 
+def test_an_obstacle_is_avoided_but_not_counted_in_the_spacing() -> None:
+    """A silent peer kept as an obstacle enters G_i only: same team size, same chord."""
+    own, target = np.array([50.0, 0.0]), np.zeros(2)
+    mates = np.array([[-25.0, 43.3], [-25.0, -43.3]])  # a team of three, evenly spaced
+    plain = nf_step(own, mates, target, CFG)
+    far = nf_step(own, mates, target, CFG, obstacles_ne_m=np.array([[0.0, -50.0]]))
+    assert far.n_team == plain.n_team == 3 and far.spacing_chord_m == plain.spacing_chord_m
+    np.testing.assert_array_equal(far.vel_ne_m_s, plain.vel_ne_m_s)  # beyond R_s: no effect
+    # Off the circle, heading south to it, with the obstacle 8 m ahead and a little east.
+    off = np.array([60.0, 0.0])
+    ghost = np.array([[52.0, 0.5]])
+    ahead = (ghost[0] - off) / np.linalg.norm(ghost[0] - off)
+    free = nf_step(off, mates, target, CFG)
+    near = nf_step(off, mates, target, CFG, obstacles_ne_m=ghost)
+    assert near.n_team == 3 and near.phi > free.phi
+    assert near.vel_ne_m_s @ ahead < free.vel_ne_m_s @ ahead  # slows towards it
+    assert near.vel_ne_m_s[1] < -0.5 and abs(free.vel_ne_m_s[1]) < 1e-9  # veers west of it
+    # Counted as a team member instead, it would change the spacing parameter.
+    member = nf_step(own, np.concatenate([mates, ghost]), target, CFG)
+    assert member.n_team == 4 and member.spacing_chord_m < plain.spacing_chord_m
+
+
 def test_pair_ends_ninety_degrees_apart_from_opposite_sides() -> None:
     q = np.array([[120.0, 1.0], [-130.0, -2.0]])  # nearly opposite: the worst geometry
     for _ in range(8000):
