@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from bridge.errors import BridgeError
-from sitl import fly, sweep
+from sitl import fly, sweep, vanish
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,6 +25,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sweep.add_arguments(p_sweep)
     p_sweep.set_defaults(func=sweep.run)
+    p_vanish = sub.add_parser(
+        "vanish",
+        help="batch experiment: one vehicle falls silent; is it avoided?",
+        description="Vehicle 0 falls silent and holds its position at the given times; the "
+        "others re-space for N - 1 and either forget it or keep avoiding it at its last "
+        "position (the bridge's behaviour). Prints collisions and convergence of the rest.",
+    )
+    vanish.add_arguments(p_vanish)
+    p_vanish.set_defaults(func=vanish.run)
     p_fly = sub.add_parser(
         "fly",
         help="fly the whole pipeline: one mock autopilot, one nf-bridge per vehicle",
