@@ -136,6 +136,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="drop a peer not heard for this long (default 2)",
     )
+    q.add_argument(
+        "--obstacle-memory",
+        type=float,
+        metavar="S",
+        help="keep avoiding a peer that fell silent, at its last position, for this long "
+        "after it left the team (default inf: for the rest of the flight; 0: forget at once)",
+    )
     t = p.add_argument_group("timing and failsafes")
     t.add_argument(
         "--time-scale",
@@ -200,6 +207,7 @@ _SIMPLE = {
     "peer_broadcast_addr": "peer_broadcast_addr",
     "peer_rate": "peer_rate_hz",
     "peer_timeout": "peer_timeout_s",
+    "obstacle_memory": "obstacle_memory_s",
     "time_scale": "time_scale",
     "position_rate": "position_rate_hz",
     "resend_rate": "resend_rate_hz",

@@ -88,6 +88,9 @@ class BridgeConfig:
     peer_broadcast_addr: str = "255.255.255.255"
     peer_rate_hz: float = 10.0
     peer_timeout_s: float = 2.0
+    # A peer that fell silent is avoided at its last position for this long after it
+    # left the team (inf: for the rest of the flight; 0: forgotten at once).
+    obstacle_memory_s: float = math.inf
     log_path: Path | None = None
     end_action: EndAction = "hold"
     time_scale: float = 1.0
@@ -146,6 +149,11 @@ class BridgeConfig:
                 f"must exceed one peer period (1/{self.peer_rate_hz:g} Hz)",
                 "use at least 3 periods",
             )
+        memory = self.obstacle_memory_s
+        if isinstance(memory, bool) or not isinstance(memory, (int, float)) or not memory >= 0:
+            raise ConfigError(
+                "obstacle_memory_s", memory, "must be a number >= 0 (inf: keep for good)"
+            )
         if self.geofence_radius_m <= self.mission.radius_m:
             raise ConfigError(
                 "geofence_radius_m",
@@ -172,7 +180,9 @@ _MISSION_TO_GUIDANCE = {
 _BRIDGE_FIELDS = {f.name for f in fields(BridgeConfig)}
 _GUIDANCE_FIELDS = {f.name for f in fields(MissionConfig)}
 _VEHICLE_KEYS = {"connect", "peer_listen", "log", "altitude_m"}
-_PEER_KEYS = {"rate_hz", "timeout_s", "broadcast_port", "broadcast_addr", "unicast"}
+_PEER_KEYS = {
+    "rate_hz", "timeout_s", "obstacle_memory_s", "broadcast_port", "broadcast_addr", "unicast"
+}  # fmt: skip
 _MISSION_KEYS = {
     "target",
     "origin",
@@ -241,6 +251,8 @@ def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> Br
         kw["peer_rate_hz"] = peers_t["rate_hz"]
     if "timeout_s" in peers_t:
         kw["peer_timeout_s"] = peers_t["timeout_s"]
+    if "obstacle_memory_s" in peers_t:
+        kw["obstacle_memory_s"] = peers_t["obstacle_memory_s"]
     if "broadcast_port" in peers_t:
         kw["peer_broadcast_port"] = peers_t["broadcast_port"]
     if "broadcast_addr" in peers_t:

@@ -114,7 +114,7 @@ class Daemon:
         # Our identity towards the autopilot until we know its system id.
         self.tx = MavlinkCodec(245, MAV_COMP_ID_ONBOARD_COMPUTER)
         self.sysid: int | None = None
-        self.peers = PeerTable(cfg.peer_timeout_s)
+        self.peers = PeerTable(cfg.peer_timeout_s, obstacle_memory_s=cfg.obstacle_memory_s)
         self.exchange = PeerExchange(
             self._on_peer,
             cfg.peer_listen,
@@ -395,13 +395,15 @@ class Daemon:
                 self.cfg.mission.check_team(n_team)
             except ConfigError as exc:
                 self.event("warning", f"team of {n_team} does not fit: {exc}")
-        step = nf_step(self.own_ne_m, nb, self.target_ne_m, self.cfg.mission)
+        obstacles = self.peers.obstacles_ne_m()
+        step = nf_step(self.own_ne_m, nb, self.target_ne_m, self.cfg.mission, obstacles)
         self.last_step = step
         if self._flog is not None and self.sysid is not None:
             self._flog.guidance(
                 self.sysid, self.sim_time_s(), own_ne_m=self.own_ne_m, neighbours_ne_m=nb,
                 target_ne_m=self.target_ne_m, step=step,
                 neighbour_ids=[p.sysid for p in self.peers.members()],
+                obstacles_ne_m=obstacles, obstacle_ids=[p.sysid for p in self.peers.lost()],
             )  # fmt: skip
         vel = np.array([step.vel_ne_m_s[0], step.vel_ne_m_s[1], self._vz()], dtype=np.float64)
         vel = limit_velocity(vel, self.cfg.mission.max_speed_m_s, self.cfg.climb_speed_m_s)
@@ -463,7 +465,14 @@ class Daemon:
                     )
                 )
             for ev in self.peers.expire(now):
-                self.event("info", f"peer {ev.sysid} left: team of {ev.n_team}")
+                if ev.kind == "left":
+                    self.event(
+                        "info",
+                        f"peer {ev.sysid} left: team of {ev.n_team}; "
+                        "still avoided at its last position",
+                    )
+                else:
+                    self.event("info", f"peer {ev.sysid} forgotten: no longer avoided")
             self._evaluate_safety(now)
             if self.commanding and not self.ending and not self.machine.done:
                 obs = self.observed()

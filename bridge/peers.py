@@ -3,10 +3,17 @@
 A peer is keyed by its MAVLink system id (the vehicle's). An entry older than
 ``timeout_s`` leaves the neighbour set, so the spacing parameter follows the team that is
 actually there. Time is passed in (``now_s``, the daemon's clock); nothing here reads one.
+
+A peer that falls silent has not necessarily gone: its bridge may have died while its
+vehicle holds position (the autopilot's offboard-loss failsafe). So a lost peer stays an
+*obstacle* at the last position it reported for ``obstacle_memory_s`` (default: for the
+rest of the flight); it is avoided but no longer counted in the spacing. Forgetting it at
+once let a re-spacing team fly through the silent vehicle (docs/bridge.md, "Peers").
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,56 +38,86 @@ class PeerState:
 
 @dataclass(frozen=True)
 class PeerEvent:
-    kind: str  # "joined" | "left"
+    kind: str  # "joined" | "left" (now an obstacle) | "forgotten" (no longer avoided)
     sysid: int
     n_team: int
 
 
 class PeerTable:
-    """Neighbours heard within ``timeout_s``; the own system id is never a neighbour."""
+    """Neighbours heard within ``timeout_s``; the own system id is never a neighbour.
 
-    def __init__(self, timeout_s: float, own_sysid: int | None = None) -> None:
+    Lost peers are kept as obstacles for ``obstacle_memory_s`` after they were last heard
+    (``math.inf``: for good; 0: forgotten at once).
+    """
+
+    def __init__(
+        self, timeout_s: float, own_sysid: int | None = None, obstacle_memory_s: float = math.inf
+    ) -> None:
         if timeout_s <= 0:
             raise ValueError("timeout_s must be > 0")
+        if not obstacle_memory_s >= 0:
+            raise ValueError("obstacle_memory_s must be >= 0")
         self.timeout_s = timeout_s
+        self.obstacle_memory_s = obstacle_memory_s
         self.own_sysid = own_sysid
         self._peers: dict[int, PeerState] = {}
+        self._lost: dict[int, PeerState] = {}
 
     def update(self, state: PeerState) -> PeerEvent | None:
         """Record a report; returns a ``joined`` event for a new (or returning) peer."""
         if state.sysid == self.own_sysid:
             return None
-        old = self._peers.get(state.sysid)
+        old = self._peers.get(state.sysid) or self._lost.get(state.sysid)
         if old is not None and 0 < old.time_boot_ms - state.time_boot_ms < REORDER_WINDOW_MS:
             return None
+        self._lost.pop(state.sysid, None)
+        is_new = state.sysid not in self._peers
         self._peers[state.sysid] = state
-        if old is None:
+        if is_new:
             return PeerEvent("joined", state.sysid, len(self._peers) + 1)
         return None
 
     def expire(self, now_s: float) -> list[PeerEvent]:
-        """Drop peers not heard within the timeout; one ``left`` event each."""
-        gone = [s for s, p in self._peers.items() if now_s - p.heard_at_s > self.timeout_s]
+        """Move peers not heard within the timeout to the obstacles (``left``), and drop
+        obstacles older than the memory (``forgotten``); events in system-id order."""
         events = []
+        gone = [s for s, p in self._peers.items() if now_s - p.heard_at_s > self.timeout_s]
         for sysid in sorted(gone):
-            del self._peers[sysid]
+            self._lost[sysid] = self._peers.pop(sysid)
             events.append(PeerEvent("left", sysid, len(self._peers) + 1))
+        horizon = self.timeout_s + self.obstacle_memory_s
+        stale = [s for s, p in self._lost.items() if now_s - p.heard_at_s > horizon]
+        for sysid in sorted(stale):
+            del self._lost[sysid]
+            events.append(PeerEvent("forgotten", sysid, len(self._peers) + 1))
         return events
 
     def set_own_sysid(self, sysid: int) -> None:
         self.own_sysid = sysid
         self._peers.pop(sysid, None)
+        self._lost.pop(sysid, None)
 
     def members(self) -> list[PeerState]:
         """Current neighbours, by system id."""
         return [self._peers[s] for s in sorted(self._peers)]
 
+    def lost(self) -> list[PeerState]:
+        """Peers that fell silent and are still avoided, by system id."""
+        return [self._lost[s] for s in sorted(self._lost)]
+
     def positions_ne_m(self) -> NDArray[np.float64]:
         """Neighbour positions, shape (M, 2), M >= 0, ordered by system id."""
-        members = self.members()
-        if not members:
-            return np.zeros((0, 2), dtype=np.float64)
-        return np.stack([p.ne_m for p in members]).astype(np.float64)
+        return _stack(self.members())
+
+    def obstacles_ne_m(self) -> NDArray[np.float64]:
+        """Last reported positions of the lost peers, shape (K, 2), by system id."""
+        return _stack(self.lost())
 
     def __len__(self) -> int:
         return len(self._peers)
+
+
+def _stack(states: list[PeerState]) -> NDArray[np.float64]:
+    if not states:
+        return np.zeros((0, 2), dtype=np.float64)
+    return np.stack([p.ne_m for p in states]).astype(np.float64)

@@ -17,7 +17,7 @@ Schema (every table and key optional; defaults = the built-in default scenario):
     [guidance]                            # optional MissionConfig fields (docs/guidance.md)
     # tau_s = 1.0
 
-    [peers]                               # optional: rate_hz, timeout_s
+    [peers]                               # optional: rate_hz, timeout_s, obstacle_memory_s
     [bridge]                              # optional BridgeConfig fields (e.g. resend_rate_hz)
 
     [sim]                                 # the mock autopilot

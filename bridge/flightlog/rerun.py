@@ -1,7 +1,8 @@
 """Regression check: feed the recorded guidance inputs through today's ``nf_step``.
 
 Each ``/vehicle/<sysid>/guidance`` message holds the exact inputs the bridge gave
-``nf_step`` (own position, the neighbours it heard, the target) and the outputs it got.
+``nf_step`` (own position, the neighbours it heard, the silent peers it still avoids,
+the target) and the outputs it got.
 JSON stores floats with ``repr``, which round-trips float64 exactly, so an unchanged build
 reproduces every recorded command bit for bit: the report's differences are then 0.0.
 The configuration is rebuilt from the ``mission`` metadata (every ``MissionConfig`` field
@@ -64,12 +65,14 @@ def rerun(log: FlightLog, overrides: Mapping[str, Any] | None = None) -> RerunRe
         try:
             own = np.asarray(d["own_ne_m"], dtype=np.float64).reshape(2)
             nbrs = np.asarray(d["neighbours_ne_m"], dtype=np.float64).reshape(-1, 2)
+            # Logs written before silent peers were kept as obstacles have none.
+            obstacles = np.asarray(d.get("obstacles_ne_m", []), dtype=np.float64).reshape(-1, 2)
             target = np.asarray(d["target_ne_m"], dtype=np.float64).reshape(2)
             recorded = np.asarray(d["vel_ne_m_s"], dtype=np.float64).reshape(2)
             recorded_phi = float(d["phi"])
         except (KeyError, TypeError, ValueError) as exc:
             raise bad_message(m, exc) from exc
-        step = nf_step(own, nbrs, target, cfg)
+        step = nf_step(own, nbrs, target, cfg, obstacles)
         diffs.append(float(np.linalg.norm(np.asarray(step.vel_ne_m_s) - recorded)))
         phi_diffs.append(abs(float(step.phi) - recorded_phi))
         where.append((int(match.group(1)), log.t_s(m)))

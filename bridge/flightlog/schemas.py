@@ -294,6 +294,8 @@ GUIDANCE = TopicSchema.from_dict(
                 "own_ne_m": _vec(2),
                 "neighbours_ne_m": _array(_vec(2)),
                 "neighbour_ids": _array(_INT),
+                "obstacles_ne_m": _array(_vec(2)),
+                "obstacle_ids": _array(_INT),
                 "target_ne_m": _vec(2),
                 "vel_ne_m_s": _vec(2),
                 "phi": _NUM,
@@ -303,7 +305,8 @@ GUIDANCE = TopicSchema.from_dict(
                 "goal_distance_m": _NUM_OR_NULL,
             },
         ),
-        "description": "One nf_step: its inputs (own, neighbours, target) and outputs; "
+        "description": "One nf_step: its inputs (own, neighbours, silent peers still "
+        "avoided as obstacles, target) and outputs; "
         "spacing_chord_m is null for a lone vehicle (d_1 is infinite)",
     }
 )

@@ -459,9 +459,12 @@ class FlightLogWriter:
         target_ne_m: Sequence[float] | Any,
         step: GuidanceOutput,
         neighbour_ids: Sequence[int] = (),
+        obstacles_ne_m: Sequence[Sequence[float]] | Any = (),
+        obstacle_ids: Sequence[int] = (),
     ) -> None:
         """``/vehicle/<sysid>/guidance``: the exact inputs given to ``nf_step`` and its
-        outputs, so ``nf-log rerun`` can recompute the step with today's code."""
+        outputs, so ``nf-log rerun`` can recompute the step with today's code.
+        ``obstacles_ne_m``: silent peers still avoided (collision term only)."""
         self.write(
             vehicle_topic(sysid, "guidance"),
             sch.GUIDANCE,
@@ -472,6 +475,8 @@ class FlightLogWriter:
                 "own_ne_m": _vec2(own_ne_m),
                 "neighbours_ne_m": [_vec2(p) for p in neighbours_ne_m],
                 "neighbour_ids": [int(i) for i in neighbour_ids],
+                "obstacles_ne_m": [_vec2(p) for p in obstacles_ne_m],
+                "obstacle_ids": [int(i) for i in obstacle_ids],
                 "target_ne_m": _vec2(target_ne_m),
                 "vel_ne_m_s": _vec2(step.vel_ne_m_s),
                 "phi": _f(step.phi),

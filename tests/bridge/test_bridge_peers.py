@@ -1,4 +1,5 @@
-"""Peer table: timeout, own id, reordering (hand-advanced clock)."""
+"""Peer table: timeout, own id, reordering, silent peers kept as obstacles (hand-advanced
+clock)."""
 
 from __future__ import annotations
 
@@ -41,3 +42,33 @@ def test_reordered_datagram_is_dropped_but_reboot_is_not() -> None:
     assert table.members()[0].ne_m[0] == 1.0
     table.update(report(2, 0.2, tb_ms=100, n=3.0))  # peer rebooted
     assert table.members()[0].ne_m[0] == 3.0
+
+
+def test_a_silent_peer_stays_an_obstacle_until_heard_again() -> None:
+    table = PeerTable(timeout_s=2.0, own_sysid=1)
+    table.update(report(2, 0.0, n=7.0))
+    table.update(report(3, 0.0, n=9.0))
+    table.update(report(3, 1.5, 1500, n=9.5))
+    assert [e.kind for e in table.expire(2.5)] == ["left"]  # 2 is silent
+    assert [p.sysid for p in table.members()] == [3]  # not in the spacing any more
+    assert table.obstacles_ne_m().tolist() == [[7.0, 0.0]]  # but avoided where last heard
+    table.update(report(3, 1e6, 9000, n=9.5))
+    assert table.expire(1e6) == []  # no memory limit by default...
+    assert [p.sysid for p in table.lost()] == [2]  # ...so it is never forgotten
+    assert table.update(report(2, 1e6 + 1, 100, n=8.0)) is not None  # back: a member again
+    assert table.obstacles_ne_m().shape == (0, 2)
+    assert [p.sysid for p in table.members()] == [2, 3]
+
+
+def test_obstacle_memory_forgets_after_its_time() -> None:
+    table = PeerTable(timeout_s=2.0, own_sysid=1, obstacle_memory_s=10.0)
+    table.update(report(2, 0.0))
+    assert [e.kind for e in table.expire(2.1)] == ["left"]
+    assert table.expire(11.9) == []  # 2 s timeout + 10 s memory after it was last heard
+    ev = table.expire(12.1)
+    assert [(e.kind, e.sysid, e.n_team) for e in ev] == [("forgotten", 2, 1)]
+    assert table.obstacles_ne_m().shape == (0, 2)
+    now = PeerTable(timeout_s=2.0, obstacle_memory_s=0.0)  # the old behaviour
+    now.update(report(2, 0.0))
+    assert [e.kind for e in now.expire(2.1)] == ["left", "forgotten"]
+    assert now.lost() == []
