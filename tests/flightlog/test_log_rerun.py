@@ -74,3 +74,23 @@ def test_rerun_finds_a_changed_command(tmp_path: Path, capsys: pytest.CaptureFix
     out = json.loads(capsys.readouterr().out)
     assert out["ok"] is False and out["steps"] == 180
     assert main(["rerun", str(path), "--tol", "0.3"]) == 0
+
+
+def test_rerun_feeds_the_recorded_obstacles_back(tmp_path: Path) -> None:
+    """A silent peer kept as an obstacle is an input of the step; rerun must use it."""
+    mission = dict(MISSION, n=2, kappa=1.0, sensing_radius_m=15.0)
+    cfg = mission_config(mission)
+    target = np.asarray(TARGET_NE)
+    own = target + np.array([60.0, 0.0])
+    ghost = target + np.array([[52.0, 0.5]])  # 8 m ahead on its way in
+    step = nf_step(own, np.zeros((0, 2)), target, cfg, ghost)
+    blind = nf_step(own, np.zeros((0, 2)), target, cfg)
+    assert np.linalg.norm(step.vel_ne_m_s - blind.vel_ne_m_s) > 0.1  # the obstacle matters
+    path = tmp_path / "flight.mcap"
+    with FlightLogWriter(path, mission, START_NS) as log:
+        log.guidance(1, 0.0, own_ne_m=own, neighbours_ne_m=[], target_ne_m=target, step=step,
+                     obstacles_ne_m=ghost, obstacle_ids=[2])  # fmt: skip
+    flight = read_log(path)
+    (rec,) = [m.data for m in flight.messages if m.topic == "/vehicle/1/guidance"]
+    assert rec["obstacle_ids"] == [2] and rec["obstacles_ne_m"] == ghost.tolist()
+    assert rerun(flight).max_vel_diff_m_s == 0.0
