@@ -10,8 +10,9 @@ the configuration is in that clock. The guidance itself is paced by the autopilo
 own GLOBAL_POSITION_INT triggers one step and one setpoint, so the loop keeps pace at any
 speed; the re-send timer only fills gaps (``resend_rate_hz`` in that clock), which keeps
 the autopilot's offboard watchdog (counted in simulation time) fed.
-Flight-log time is the autopilot's ``time_boot_ms`` (extrapolated between messages), so
-logs of vehicles of one simulator share a time line.
+Flight-log time is the autopilot's ``time_boot_ms`` (extrapolated between messages by
+:class:`bridge.boottime.BootClock`, which never steps back), so logs of vehicles of one
+simulator share a time line.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.boottime import BootClock
 from bridge.config import BridgeConfig
 from bridge.errors import BridgeError, ConfigError
 from bridge.frames import MissionFrame, yaw_towards_rad
@@ -146,8 +148,7 @@ class Daemon:
         self.home_alt_m: float | None = None
         self.frame: MissionFrame | None = None
         self.target_ne_m = np.zeros(2)
-        self._boot_s: float | None = None
-        self._boot_at_s = 0.0
+        self.boot_clock = BootClock()
         # Commanding.
         self.commanding = True  # False once taken over / link lost / ended
         self.ending = False
@@ -176,16 +177,18 @@ class Daemon:
 
     # -- time ------------------------------------------------------------------------------
     def sim_time_s(self) -> float:
-        """Autopilot time (s since its boot), extrapolated with our clock."""
-        if self._boot_s is None:
-            return self.now()
-        return self._boot_s + (self.now() - self._boot_at_s)
+        """Autopilot time (s since its boot) from our clock (:mod:`bridge.boottime`).
+
+        0 until the first stamped message: nothing is known of the autopilot's clock yet,
+        and our own clock (started with this process) would put those records ahead of
+        the ones that follow, which the log would then have to clamp."""
+        t = self.boot_clock.time_s(self.now())
+        return 0.0 if t is None else t
 
     def _stamp(self, msg: Any) -> None:
         tb = getattr(msg, "time_boot_ms", None)
-        if tb is not None:
-            self._boot_s = tb / 1000.0
-            self._boot_at_s = self.now()
+        if tb is not None and self.boot_clock.observe(int(tb), self.now()):
+            self.event("warning", "autopilot clock went back (rebooted?): log time restarts")
 
     # -- events -----------------------------------------------------------------------------
     def event(self, level: str, text: str) -> None:
