@@ -93,9 +93,12 @@ def build(v: Vehicle, name: str, now_s: float, noise: tuple[float, float, float]
     if name == "EXTENDED_SYS_STATE":
         return mavlink2.MAVLink_extended_sys_state_message(0, int(v.landed))
     n0, e0, d0 = noise if noise is not None else (0.0, 0.0, 0.0)
+    # Ground velocity, as an autopilot's estimator reports it: the wind drift included.
+    wn, we = (0.0, 0.0) if s.on_ground else v.cfg.wind_ne_m_s
+    vn, ve = s.vn_m_s + wn, s.ve_m_s + we
     if name == "LOCAL_POSITION_NED":
         return mavlink2.MAVLink_local_position_ned_message(
-            t_ms, s.north_m + n0, s.east_m + e0, s.down_m + d0, s.vn_m_s, s.ve_m_s, s.vd_m_s
+            t_ms, s.north_m + n0, s.east_m + e0, s.down_m + d0, vn, ve, s.vd_m_s
         )
     if name == "GLOBAL_POSITION_INT":
         lat, lon, alt = v._geo.convert(s.north_m + n0, s.east_m + e0, s.down_m + d0)
@@ -106,8 +109,8 @@ def build(v: Vehicle, name: str, now_s: float, noise: tuple[float, float, float]
             round(float(lon) * 1e7),
             round(float(alt) * 1000.0),
             round(-(s.down_m + d0) * 1000.0),
-            clamp_i16(s.vn_m_s * 100.0),
-            clamp_i16(s.ve_m_s * 100.0),
+            clamp_i16(vn * 100.0),
+            clamp_i16(ve * 100.0),
             clamp_i16(s.vd_m_s * 100.0),
             hdg,
         )

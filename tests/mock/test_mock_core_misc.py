@@ -80,6 +80,24 @@ def test_saturation_keeps_direction_and_wind_drifts() -> None:
     assert (s.north_m, s.east_m) == pytest.approx((3.5, 4.0))
 
 
+def test_reported_velocity_is_ground_velocity_with_the_wind() -> None:
+    """What an autopilot's estimator reports is the ground velocity: drift included, in
+    both position messages, only while airborne (on the ground it is 0)."""
+    sim = CoreSim(wind_ne_m_s=(0.3, -0.2))
+    grounded = [m for m in sim.run(1.0) if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert grounded and all((m.vx, m.vy) == (0, 0) for m in grounded)
+    sim.command(400, 1)
+    sim.command(22, *([math.nan] * 7))
+    sim.run(12.0)
+    sim.run(13.0, stream=(2.0, 1.0, 0.0))
+    sim.set_mode("OFFBOARD")
+    msgs = sim.run(16.0, stream=(2.0, 1.0, 0.0))
+    gpi = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"][-1]
+    lpn = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][-1]
+    assert (gpi.vx, gpi.vy) == (230, 80)  # cm/s: (2.0 + 0.3, 1.0 - 0.2)
+    assert (lpn.vx, lpn.vy) == pytest.approx((2.3, 0.8), abs=1e-6)
+
+
 def test_ground_holds_vehicle_at_rest() -> None:
     s = physics.VehicleState()
     physics.advance(s, physics.Command(5.0, 0.0, 1.0), 1.0)
