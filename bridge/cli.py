@@ -187,6 +187,26 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="after a link loss, resume when the link is back (default: stay idle)",
     )
+    d = p.add_argument_group("drift compensation (bridge/drift.py; off by default)")
+    d.add_argument(
+        "--drift-compensation",
+        action="store_true",
+        default=None,
+        help="estimate a steady error between the vehicle's measured and commanded velocity "
+        "(wind its autopilot does not reject) and subtract it from the command",
+    )
+    d.add_argument(
+        "--drift-tau",
+        type=float,
+        metavar="S",
+        help="time constant of the estimate's low pass (default 5)",
+    )
+    d.add_argument(
+        "--drift-max",
+        type=float,
+        metavar="M_S",
+        help="largest drift it will cancel, m/s (default 2)",
+    )
     o = p.add_argument_group("output")
     o.add_argument("--log", type=Path, metavar="FILE.mcap", help="write a flight log (MCAP)")
     o.add_argument(
@@ -215,6 +235,9 @@ _SIMPLE = {
     "link_timeout": "link_timeout_s",
     "position_timeout": "position_timeout_s",
     "resume": "resume_after_link_loss",
+    "drift_compensation": "drift_compensation",
+    "drift_tau": "drift_tau_s",
+    "drift_max": "drift_max_m_s",
     "log": "log_path",
     "connect": "connect",
 }

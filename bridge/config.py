@@ -105,6 +105,10 @@ class BridgeConfig:
     altitude_gain_1_s: float = 0.5
     altitude_tolerance_m: float = 1.0
     startup_timeout_s: float = 180.0
+    # Cancel a steady velocity-tracking error (bridge/drift.py); off unless asked for.
+    drift_compensation: bool = False
+    drift_tau_s: float = 5.0
+    drift_max_m_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.connect, str) or not self.connect:
@@ -128,6 +132,8 @@ class BridgeConfig:
             "altitude_gain_1_s",
             "altitude_tolerance_m",
             "startup_timeout_s",
+            "drift_tau_s",
+            "drift_max_m_s",
         )
         for name in positive:
             value = getattr(self, name)

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from bridge.boottime import BootClock
 from bridge.config import BridgeConfig
+from bridge.drift import DriftEstimator
 from bridge.errors import BridgeError, ConfigError
 from bridge.frames import MissionFrame, yaw_towards_rad
 from bridge.guidance import NFStep, nf_step
@@ -149,6 +150,11 @@ class Daemon:
         self.frame: MissionFrame | None = None
         self.target_ne_m = np.zeros(2)
         self.boot_clock = BootClock()
+        self.drift = (
+            DriftEstimator(cfg.drift_tau_s, cfg.drift_max_m_s) if cfg.drift_compensation else None
+        )
+        self._nf_sent = False  # the setpoint in force is a guidance one
+        self._drift_at_s = -math.inf
         # Commanding.
         self.commanding = True  # False once taken over / link lost / ended
         self.ending = False
@@ -378,18 +384,46 @@ class Daemon:
 
     def _compute(self, now: float) -> tuple[NDArray[np.float64], float] | None:
         """The setpoint to send now, or None to send nothing."""
+        sp = self._setpoint(now)
+        if sp is None or sp[2] is False:
+            self._nf_sent = False
+            if self.drift is not None:
+                self.drift.reset()
+        return None if sp is None else (sp[0], sp[1])
+
+    def _compensate(self, vel_ne_m_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """u_sent = u_nf - w_hat (bridge/drift.py), updated with each new own-velocity sample
+        against the guidance setpoint in force when it was measured."""
+        if self.drift is None:
+            return vel_ne_m_s
+        gpi, at_s = self.gpi, self.gpi_at_s
+        if (
+            self._nf_sent
+            and gpi is not None
+            and at_s is not None
+            and at_s > self._drift_at_s
+            and self.last_setpoint is not None
+        ):
+            measured = np.array([gpi.vx, gpi.vy], dtype=np.float64) / 100.0
+            self.drift.update(at_s, measured, self.last_setpoint[0][:2])
+            self._drift_at_s = at_s
+        self._nf_sent = True
+        return np.asarray(vel_ne_m_s - self.drift.estimate_ne_m_s)
+
+    def _setpoint(self, now: float) -> tuple[NDArray[np.float64], float, bool] | None:
+        """(velocity NED, yaw, whether it is a guidance setpoint), or None."""
         if not self.commanding:
             return None
         kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
         if kind is SetpointKind.NONE:
             return None
         if kind is SetpointKind.ZERO:
-            return np.zeros(3), self._yaw()
+            return np.zeros(3), self._yaw(), False
         if self.safety.verdict is Verdict.STALE or self.own_ne_m is None:
             # Not even the altitude hold: closing a loop on an old altitude oscillates.
-            return np.zeros(3), self._yaw()
+            return np.zeros(3), self._yaw(), False
         if kind is SetpointKind.CLIMB:
-            return np.array([0.0, 0.0, self._vz()]), self._yaw()
+            return np.array([0.0, 0.0, self._vz()]), self._yaw(), False
         nb = self.peers.positions_ne_m()
         n_team = len(nb) + 1
         if n_team != self._team_checked:
@@ -408,9 +442,10 @@ class Daemon:
                 neighbour_ids=[p.sysid for p in self.peers.members()],
                 obstacles_ne_m=obstacles, obstacle_ids=[p.sysid for p in self.peers.lost()],
             )  # fmt: skip
-        vel = np.array([step.vel_ne_m_s[0], step.vel_ne_m_s[1], self._vz()], dtype=np.float64)
+        vel_ne = self._compensate(np.asarray(step.vel_ne_m_s, dtype=np.float64))
+        vel = np.array([vel_ne[0], vel_ne[1], self._vz()], dtype=np.float64)
         vel = limit_velocity(vel, self.cfg.mission.max_speed_m_s, self.cfg.climb_speed_m_s)
-        return vel, self._yaw()
+        return vel, self._yaw(), True
 
     def _control(self, now: float) -> None:
         """One guidance step per own position sample."""

@@ -55,6 +55,14 @@ def test_flags() -> None:
     assert cfg.peers == (HostPort("127.0.0.1", 15601), HostPort("127.0.0.1", 15602))
     assert cfg.end_action == "rtl" and cfg.origin_lla == (47.0, 8.0, 400.0)
     assert cfg.time_scale == 10.0
+    assert cfg.obstacle_memory_s == float("inf") and cfg.drift_compensation is False
+    more = build_parser().parse_args(
+        ["--connect", "udpin:0.0.0.0:14540", "--target", "47.1,8.2", "--obstacle-memory", "30",
+         "--drift-compensation", "--drift-tau", "8", "--drift-max", "1.5"]
+    )  # fmt: skip
+    cfg = config_from_args(more)
+    assert cfg.obstacle_memory_s == 30.0 and cfg.drift_compensation is True
+    assert (cfg.drift_tau_s, cfg.drift_max_m_s) == (8.0, 1.5)
 
 
 def test_scenario_and_override(tmp_path: Path) -> None:
@@ -94,6 +102,9 @@ def test_scenario_vehicle_out_of_range(tmp_path: Path) -> None:
         ({"time_scale": 0.0}, "time_scale"),
         ({"peer_timeout_s": 0.05}, "peer_timeout_s"),
         ({"geofence_radius_m": 10.0}, "geofence_radius_m"),
+        ({"obstacle_memory_s": -1.0}, "obstacle_memory_s"),
+        ({"drift_tau_s": 0.0}, "drift_tau_s"),
+        ({"drift_max_m_s": float("inf")}, "drift_max_m_s"),
     ],
 )
 def test_invalid_values_name_the_field(kw: dict[str, object], field: str) -> None:

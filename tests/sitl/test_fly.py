@@ -81,3 +81,30 @@ def test_bad_scenario_key_is_one_line(tmp_path: Path) -> None:
     p = nf_sitl("fly", "--scenario", str(bad))
     assert p.returncode == 2
     assert "mission.radius" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_drift_compensation_brings_the_team_onto_its_goal_in_wind(tmp_path: Path) -> None:
+    """Wind the mock's autopilot does not reject: with compensation the bridges learn it,
+    send u_nf - w, and the law's own goal distance L goes to ~0. (Without, measured: the
+    team never converges; after 600 s L is 0.6 to 1.1 m and the spacing error 5 deg.)"""
+    scenario = tmp_path / "wind.toml"
+    scenario.write_text(
+        'name = "wind"\n'
+        "[mission]\ntarget = [47.398642, 8.545861]\n"
+        '[sim]\nvehicles = 3\npersonality = "px4"\nspeed = 10.0\n'
+        'extra_args = ["--wind", "0.3,-0.2"]\n'
+        "[bridge]\ndrift_compensation = true\n"
+        "[harness]\nsettle_s = 10.0\n"
+    )
+    out = tmp_path / "flight.mcap"
+    p = nf_sitl("fly", "--scenario", str(scenario), "--json", "--out", str(out))
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert json.loads(p.stdout)["success"] is True
+    log = read_log(out)
+    for sysid in (1, 2, 3):
+        guidance = [m.data for m in log.messages if m.topic == f"/vehicle/{sysid}/guidance"]
+        setpoints = [m.data for m in log.messages if m.topic == f"/vehicle/{sysid}/setpoint"]
+        assert guidance[-1]["goal_distance_m"] < 0.15, guidance[-1]  # 0.6-1.1 m without
+        # At the goal the law asks for ~0 and the bridge sends what cancels the wind.
+        last = setpoints[-20]  # before the end action
+        assert (last["vn_m_s"], last["ve_m_s"]) == pytest.approx((-0.3, 0.2), abs=0.1)
