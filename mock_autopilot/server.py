@@ -1,10 +1,14 @@
 """The asyncio UDP shell around the pure :class:`~mock_autopilot.vehicle.Vehicle` cores.
 
-One process serves all N vehicles: one event loop, one datagram endpoint per vehicle
-(bound to ``base_port + 40 + i``), one scheduler that wakes at the earliest telemetry
-deadline of any vehicle. A single loop keeps every vehicle on the same simulation clock
-and costs one process instead of N, which is what lets 32 vehicles at 50 Hz keep real
-time on two shared cores (docs/mock_autopilot.md has the figures).
+One process serves all N vehicles: one event loop, one UDP socket per vehicle (bound to
+``base_port + 40 + i``), one scheduler that wakes at the earliest telemetry deadline of
+any vehicle. Each socket is drained whenever it is readable (up to MAX_DRAIN datagrams
+per wake-up), not read one datagram per loop iteration as asyncio's datagram transport
+does: when the machine is short of CPU that transport let setpoints queue in the kernel
+for seconds of simulated time, and the vehicles flew on stale commands (docs/sitl.md).
+A single loop keeps every vehicle on the same simulation clock and costs one process
+instead of N, which is what lets 32 vehicles at 50 Hz keep real time on two shared cores
+(docs/mock_autopilot.md has the figures).
 
 Addressing: a vehicle streams to ``target_host:(base_port + i)`` and, when enabled, to
 ``target_host:gcs_port``. When a valid MAVLink 2 message that is not addressed to another
@@ -18,9 +22,11 @@ or from a passive listener on ``base_port + i``. Each peer address gets its own 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import errno
 import logging
 import signal
+import socket
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -42,13 +48,53 @@ MAX_DATAGRAM = 1400
 MAX_SLEEP_S = 0.05
 #: Peer codecs kept per vehicle before the oldest is dropped (bounded under floods).
 MAX_PEERS = 16
+#: Datagrams read per socket per wake-up at most, so a flood cannot starve the scheduler.
+MAX_DRAIN = 1000
 #: A peer is streamed to while it was heard within this many wall seconds...
 PEER_TIMEOUT_S = 5.0
 #: ...and at most this many peers at once (the most recently heard).
 MAX_LIVE_PEERS = 4
 
 
-class VehicleEndpoint(asyncio.DatagramProtocol):
+class UdpSocket:
+    """A bound, non-blocking UDP socket with the part of a datagram transport we use.
+
+    The event loop calls :meth:`drain` when it is readable; a send that would block is
+    dropped (UDP semantics) and counted, never queued.
+    """
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.dropped_tx = 0
+        self._closed = False
+
+    def sendto(self, data: bytes, addr: Addr) -> None:
+        try:
+            self.sock.sendto(data, addr)
+        except OSError:  # EAGAIN, or ICMP unreachable reported on a later call
+            self.dropped_tx += 1
+
+    def drain(self, endpoint: VehicleEndpoint) -> None:
+        for _ in range(MAX_DRAIN):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except BlockingIOError:
+                return
+            except OSError as exc:  # e.g. ICMP port unreachable from a closed peer
+                endpoint.error_received(exc)
+                continue
+            endpoint.datagram_received(data, addr)
+
+    def is_closing(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.sock.close()
+
+
+class VehicleEndpoint:
     """One vehicle's socket: decode inbound, feed the core, encode and send outbound."""
 
     def __init__(
@@ -66,14 +112,14 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         self.gcs_addr = gcs_addr
         #: peers that spoke valid MAVLink for us -> wall time last heard (monotonic s)
         self.peers: dict[Addr, float] = {}
-        self.transport: asyncio.DatagramTransport | None = None
+        self.transport: UdpSocket | None = None
         self._codecs: dict[Addr, MavlinkCodec] = {}
         self.rx_datagrams = 0
         self.rx_errors = 0
         self.handler_errors = 0
 
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = transport  # type: ignore[assignment]  # a datagram transport
+    def connection_made(self, transport: UdpSocket) -> None:
+        self.transport = transport
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable from a peer that is not listening yet: expected.
@@ -192,21 +238,27 @@ class MockServer:
                 ep = VehicleEndpoint(
                     vehicle, self.now_s, (cfg.target_host, cfg.offboard_port(i)), gcs, signing
                 )
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 try:
-                    await loop.create_datagram_endpoint(
-                        _factory(ep), local_addr=(cfg.bind_host, port)
-                    )
+                    sock.setblocking(False)
+                    sock.bind((cfg.bind_host, port))
                 except OSError as exc:
+                    sock.close()
                     reason = "address already in use" if exc.errno == errno.EADDRINUSE else str(exc)
                     raise PortInUseError(cfg.bind_host, port, i, reason) from exc
+                udp = UdpSocket(sock)
+                ep.connection_made(udp)
                 self.endpoints.append(ep)
+                loop.add_reader(sock.fileno(), udp.drain, ep)
         except BaseException:
             self.close()
             raise
 
     def close(self) -> None:
         for ep in self.endpoints:
-            if ep.transport is not None:
+            if ep.transport is not None and not ep.transport.is_closing():
+                with contextlib.suppress(RuntimeError, ValueError):  # loop gone / fd closed
+                    asyncio.get_running_loop().remove_reader(ep.transport.sock.fileno())
                 ep.transport.close()
         self.endpoints.clear()
 
@@ -237,10 +289,6 @@ class MockServer:
 def signing_timestamp_10us(unix_s: float) -> int:
     """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 00:00:00 UTC."""
     return max(0, int((unix_s - 1420070400.0) * 1e5))
-
-
-def _factory(ep: VehicleEndpoint) -> Callable[[], VehicleEndpoint]:
-    return lambda: ep
 
 
 async def run(cfg: MockConfig, ready: Callable[[MockServer], None] | None = None) -> None:
