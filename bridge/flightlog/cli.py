@@ -211,8 +211,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         from bridge.flightlog.plot import plot_analysis
 
         plot_analysis(a, args.plot, title=str(args.file))
+    from bridge.flightlog.latency import latency_summary
+
+    latency = latency_summary(log)
     if args.json:
         out = dict(metrics)
+        out.update(latency)
         out.update(
             log=str(args.file),
             vehicles=a.sysids,
@@ -228,6 +232,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         f"t = {a.t_s[0]:.1f} .. {a.t_s[-1]:.1f} s)"
     )
     for k, v in metrics.items():
+        print(f"{k:<18} {v}")
+    for k, v in latency.items():
         print(f"{k:<18} {v}")
     if args.plot is not None:
         print(f"plot       {args.plot}")
