@@ -31,6 +31,7 @@ from rich.table import Table
 from bridge.config import config_from_scenario
 from bridge.errors import BridgeError, ConfigError
 from bridge.flightlog.analysis import analyze_log, json_safe
+from bridge.flightlog.latency import KEPT_UP_P99_S, latency_summary
 from bridge.flightlog.merge import merge
 from bridge.flightlog.plot import plot_analysis
 from bridge.flightlog.reader import read_log
@@ -246,9 +247,11 @@ def summarize_flight(
     plan_scaled: bool = False,
 ) -> dict[str, Any]:
     """The summary: metrics computed from the merged log by nf-log's analysis."""
-    analysis = analyze_log(read_log(log_path))
+    flight_log = read_log(log_path)
+    analysis = analyze_log(flight_log)
     plot_analysis(analysis, png_path, title=f"{scenario.name}: {scenario.n} vehicles")
     metrics = json_safe(analysis.metrics)
+    latency = latency_summary(flight_log)
     summary: dict[str, Any] = {
         "scenario": scenario.name,
         "n": scenario.n,
@@ -258,6 +261,7 @@ def summarize_flight(
         "success": bool(metrics["success"]) and outcome.criteria_held,
         "criteria_held": outcome.criteria_held,
         "watchdogs": "scaled" if plan_scaled else "real",
+        **latency,
         "reason": outcome.reason,
         "log": str(log_path),
         "plot": str(png_path),
@@ -284,6 +288,19 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
         f"  log:  {summary['log']}",
         f"  plot: {summary['plot']}",
     ]
+    lat = summary.get("command_latency")
+    if lat is not None:
+        lines.insert(
+            -2,
+            f"  command latency p50 {lat['p50_s']:.2f} s, p99 {lat['p99_s']:.2f} s, "
+            f"max {lat['max_s']:.2f} s (simulated)",
+        )
+    if summary.get("kept_up") is False:
+        lines.append(
+            f"WARNING: setpoints reached the autopilots late (p99 above {KEPT_UP_P99_S:g} s "
+            "simulated): this machine could not keep up with this --speed and number of "
+            "vehicles, so the flight does not show what the guidance does. Lower --speed."
+        )
     print("\n".join(lines), file=out)
 
 

@@ -37,6 +37,9 @@ def test_fly_succeeds_and_the_log_gives_the_same_metrics(tmp_path: Path) -> None
     assert summary["collisions"] == 0 and summary["min_distance_m"] >= 5.0
     assert summary["eta_d"] >= 0.999 and summary["spacing_error_deg"] <= 1.0
     assert Path(summary["log"]) == out and Path(summary["plot"]).stat().st_size > 10_000
+    lat = summary["command_latency"]  # the autopilots' reports matched to what was sent
+    assert lat["matched"] > 100 and 0.0 <= lat["p50_s"] <= lat["p99_s"] <= lat["max_s"]
+    assert summary["kept_up"] == (lat["p99_s"] <= 0.5)
     assert no_process_mentions(str(tmp_path))
 
     log = read_log(out)
