@@ -12,8 +12,10 @@ estimate keeps the largest offset seen, which only moves forward in time.
 Two things make it let go of that maximum: the clocks may run at slightly different rates
 (``slew``: the kept offset decays by this fraction of elapsed time, 1 % by default, far
 above a crystal's drift yet slow enough that the estimate still never goes back), and the
-autopilot may reboot (a stamp more than ``reset_s`` behind the estimate restarts it; the
-one step back this causes is reported). Pure: time is passed in.
+autopilot may reboot (a stamp more than ``reset_s`` older than the newest stamp seen
+restarts it; the one step back this causes is reported). Late delivery cannot look like a
+reboot: a delayed message carries a stamp older than the estimate, not older than the
+messages that came before it. Pure: time is passed in.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ class BootClock:
     reset_s: float = 5.0
     _offset_s: float | None = None
     _at_s: float = 0.0
+    _newest_stamp_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.slew < 1.0:
@@ -48,15 +51,14 @@ class BootClock:
 
     def observe(self, time_boot_ms: int, now_s: float) -> bool:
         """Take a stamp received at ``now_s``; True if it restarted the clock (reboot)."""
-        offset = time_boot_ms / 1000.0 - now_s
-        if self._offset_s is None:
-            self._offset_s, self._at_s = offset, now_s
-            return False
-        kept = self._kept(now_s)
-        if offset < kept - self.reset_s:
-            self._offset_s, self._at_s = offset, now_s
-            return True
-        self._offset_s, self._at_s = max(offset, kept), now_s
+        stamp = time_boot_ms / 1000.0
+        offset = stamp - now_s
+        if self._offset_s is None or stamp < self._newest_stamp_s - self.reset_s:
+            rebooted = self._offset_s is not None
+            self._offset_s, self._at_s, self._newest_stamp_s = offset, now_s, stamp
+            return rebooted
+        self._newest_stamp_s = max(self._newest_stamp_s, stamp)
+        self._offset_s, self._at_s = max(offset, self._kept(now_s)), now_s
         return False
 
     def time_s(self, now_s: float) -> float | None:

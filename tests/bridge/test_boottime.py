@@ -34,6 +34,17 @@ def test_a_reboot_restarts_the_clock() -> None:
     assert clock.time_s(0.2) == pytest.approx(1.0)
 
 
+def test_a_burst_of_late_messages_is_not_a_reboot() -> None:
+    """Our process stalled 8 s (simulated): the queued messages arrive late, all at once."""
+    clock = BootClock()
+    for k in range(10):
+        clock.observe(100_000 + 100 * k, 0.1 * k)
+    for k in range(10, 90):  # sent during the stall, all read at 8.9 s
+        assert not clock.observe(100_000 + 100 * k, 8.9)
+    t = clock.time_s(8.9)
+    assert t is not None and t > 108.8  # still extrapolated from the good bound
+
+
 def test_a_slower_autopilot_clock_is_followed_without_stepping_back() -> None:
     clock = BootClock()
     rate = 0.995  # its clock runs 0.5 % slow: within the 1 % slew
