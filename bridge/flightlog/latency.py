@@ -8,7 +8,10 @@ velocity identifies that setpoint; the latency is the report's time minus the ti
 latest send of those values before it. The guidance changes its command at every step, so
 a match is unambiguous; a value re-sent unchanged matches its latest send, which makes
 the figure a lower bound. Only the guidance phase counts (sends and reports between a
-vehicle's first and last guidance step); reports that match nothing are ignored.
+vehicle's first and last guidance step); reports that match nothing are ignored. The
+mock reports exactly what it was sent. A real PX4 reports its position controller's
+setpoint (uORB vehicle_local_position_setpoint), which need not equal the command bit for
+bit; then few or no reports match and the figure is missing rather than wrong.
 
 Why it matters: on a machine too slow for ``--speed``, setpoints queued for seconds of
 simulated time and the vehicles flew on stale commands (docs/sitl.md); a flight whose
