@@ -31,7 +31,6 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Any
 
 from bridge.mavlink.autopilots import (
@@ -44,8 +43,11 @@ from bridge.mavlink.autopilots import (
 )
 from bridge.mavlink.codec import mavlink2
 from mock_autopilot import physics, telemetry
+from mock_autopilot.commands import CommandHandlers
+from mock_autopilot.gcs_protocol import GcsProtocol
 from mock_autopilot.geodesy import NedToGeodetic
-from mock_autopilot.params import ParamStore, decode_param, encode_param
+from mock_autopilot.mavconst import SEV_CRITICAL, SEV_INFO, SEV_WARNING, LandedState
+from mock_autopilot.params import ParamStore
 from mock_autopilot.personality import Personality
 from mock_autopilot.streams import StreamScheduler
 
@@ -55,16 +57,6 @@ log = logging.getLogger(__name__)
 
 Msg = Any  # a pymavlink MAVLink_message
 
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-# MAV_SEVERITY
-SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
-# MAV_CMD
-CMD_NAV_RTL, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
-CMD_DO_SET_MODE, CMD_ARM_DISARM = 176, 400
-CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL = 510, 511
-CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES = 512, 520
-FORCE_MAGIC = 21196
 
 #: Integration grid (simulated s): physics is advanced in steps ending on multiples of
 #: this, whatever the wall-clock tick pattern, so --speed does not change the result.
@@ -78,16 +70,6 @@ HOLD_GAIN_1_S = 1.0
 RTL_SPEED_M_S = 5.0
 FALL_SPEED_M_S = 10.0
 RTL_ARRIVED_M = 0.5
-
-
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
 
 
 @dataclass(frozen=True)
@@ -144,8 +126,12 @@ class _Counters:
     by_reason: dict[str, int] = field(default_factory=dict)
 
 
-class Vehicle:
-    """A simulated multirotor with one autopilot personality. See the module docstring."""
+class Vehicle(CommandHandlers, GcsProtocol):
+    """A simulated multirotor with one autopilot personality. See the module docstring.
+
+    Command handling (:mod:`mock_autopilot.commands`) and the ground-station protocol
+    (:mod:`mock_autopilot.gcs_protocol`) are mixins; this class holds the state and flies.
+    """
 
     def __init__(self, cfg: VehicleConfig, now_s: float = 0.0) -> None:
         self.cfg = cfg
@@ -465,194 +451,6 @@ class Vehicle:
             self.counters.ignored_not_for_us += 1
         return ok
 
-    def _on_command_long(self, msg: Msg, now_s: float) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6)
-        self._command_ack(msg, msg.command, (*params, msg.param7), now_s)
-
-    def _on_command_int(self, msg: Msg, now_s: float) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        params = (msg.param1, msg.param2, msg.param3, msg.param4)
-        self._command_ack(msg, msg.command, (*params, msg.x * 1e-7, msg.y * 1e-7, msg.z), now_s)
-
-    def _command_ack(self, msg: Msg, command: int, p: tuple[float, ...], now_s: float) -> None:
-        self.counters.commands += 1
-        try:
-            result = self._run_command(command, p, now_s)
-        except (ValueError, OverflowError):
-            result = DENIED
-        self._outbox.append(
-            mavlink2.MAVLink_command_ack_message(
-                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
-        )
-
-    def _run_command(self, command: int, p: tuple[float, ...], now_s: float) -> int:
-        if command == CMD_ARM_DISARM:
-            return self._cmd_arm(p, now_s)
-        if command == CMD_DO_SET_MODE:
-            return self._cmd_set_mode(p, now_s)
-        if command == CMD_NAV_TAKEOFF:
-            return self._cmd_takeoff(p, now_s)
-        if command == CMD_NAV_LAND:
-            return self._request_mode(self.ap.land_mode, now_s)
-        if command == CMD_NAV_RTL:
-            return self._request_mode(self.ap.rtl_mode, now_s)
-        if command == CMD_SET_MESSAGE_INTERVAL:
-            return self._cmd_set_message_interval(p, now_s)
-        if command == CMD_GET_MESSAGE_INTERVAL:
-            return self._cmd_get_message_interval(p)
-        if command == CMD_REQUEST_MESSAGE:
-            return self._cmd_request_message(p, now_s)
-        if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._outbox.append(telemetry.autopilot_version(self))
-            return ACCEPTED
-        self._say(SEV_WARNING, f"Command {command} unsupported")
-        return UNSUPPORTED
-
-    def _cmd_arm(self, p: tuple[float, ...], now_s: float) -> int:
-        force = int(p[1]) == FORCE_MAGIC if math.isfinite(p[1]) else False
-        if not math.isfinite(p[0]):
-            return DENIED
-        refused = DENIED if self.p.name == "px4" else FAILED
-        if p[0] >= 0.5:
-            if self.armed:
-                return ACCEPTED
-            if not force and self.p.name == "px4":
-                if not self.ekf_ready(now_s):
-                    self._say(SEV_CRITICAL, "Arming denied: estimator not ready")
-                    return refused
-                if self.mode == "OFFBOARD" and not self.stream_flowing(now_s):
-                    self._say(SEV_CRITICAL, "Arming denied: offboard setpoints not streaming")
-                    return TEMPORARILY_REJECTED
-            self._arm(now_s)
-            return ACCEPTED
-        if not self.armed:
-            return ACCEPTED
-        if self.landed != LandedState.ON_GROUND and not force:
-            self._say(SEV_CRITICAL, "Disarming denied: not landed")
-            return refused
-        self._disarm("command")
-        return ACCEPTED
-
-    def _cmd_set_mode(self, p: tuple[float, ...], now_s: float) -> int:
-        mode = self.ap.mode_from_set_mode(p[0], p[1], p[2])
-        if mode is None:
-            self._say(SEV_WARNING, "Mode change rejected: unknown mode")
-            return DENIED
-        return self._request_mode(mode, now_s)
-
-    def _request_mode(self, mode: str, now_s: float) -> int:
-        if self.p.name == "px4":
-            return self._px4_request_mode(mode, now_s)
-        return self._ardupilot_request_mode(mode, now_s)
-
-    def _px4_request_mode(self, mode: str, now_s: float) -> int:
-        if mode == "OFFBOARD":
-            in_flight = self.armed and self.landed != LandedState.ON_GROUND
-            if in_flight and not self.stream_flowing(now_s):
-                # Seen on PX4 v1.16: ACK says ACCEPTED, the mode does not change.
-                self._say(SEV_WARNING, "Offboard not available: no setpoints")
-                return ACCEPTED
-            self._set_mode(mode, "command")
-            return ACCEPTED
-        if mode == "AUTO.TAKEOFF":
-            return self._cmd_takeoff((math.nan,) * 7, now_s)
-        if mode in (self.ap.land_mode, self.ap.rtl_mode) and self.landed == LandedState.ON_GROUND:
-            self._set_mode(mode, "command")
-            return ACCEPTED
-        self._set_mode(mode, "command")
-        return ACCEPTED
-
-    def _ardupilot_request_mode(self, mode: str, now_s: float) -> int:
-        needs_position = mode in ("GUIDED", "LOITER", "RTL", "AUTO", "POSHOLD", "BRAKE", "CIRCLE")
-        if needs_position and not self.ekf_ready(now_s):
-            self._say(SEV_WARNING, f"Mode change to {mode} failed: requires position")
-            return FAILED
-        if mode == "RTL" and (not self.armed or self.landed == LandedState.ON_GROUND):
-            return FAILED
-        self._set_mode(mode, "command")
-        return ACCEPTED
-
-    def _cmd_takeoff(self, p: tuple[float, ...], now_s: float) -> int:
-        if self.p.name == "px4":
-            if not self.armed:
-                self._say(SEV_CRITICAL, "Takeoff denied: disarmed")
-                return TEMPORARILY_REJECTED
-            alt_m = self.params["MIS_TAKEOFF_ALT"]
-            if math.isfinite(p[6]) and p[6] > self.cfg.home_alt_m:
-                alt_m = p[6] - self.cfg.home_alt_m  # PX4 takes AMSL in param7
-            if self.landed != LandedState.ON_GROUND:
-                return ACCEPTED
-            self._set_mode("AUTO.TAKEOFF", "command")
-            self._start_takeoff(alt_m)
-            return ACCEPTED
-        # ArduPilot Copter
-        alt_m = p[6]
-        if not self.armed or self.mode != "GUIDED" or not self.ekf_ready(now_s):
-            self._say(SEV_WARNING, "Takeoff failed: need GUIDED, armed and EKF ready")
-            return FAILED
-        if not math.isfinite(alt_m) or alt_m <= 0.0:
-            return FAILED
-        if self.landed != LandedState.ON_GROUND:
-            return FAILED
-        self._start_takeoff(alt_m)
-        return ACCEPTED
-
-    def _start_takeoff(self, alt_m: float) -> None:
-        self._set_hold_here()
-        self._takeoff_down_m = -alt_m
-        self.landed = LandedState.TAKEOFF
-        self.setpoint = None
-        self.state.on_ground = False
-        self._took_off = True
-
-    def _cmd_set_message_interval(self, p: tuple[float, ...], now_s: float) -> int:
-        name = _message_name(p[0])
-        if name is None or not self.streams.knows(name):
-            return DENIED
-        interval_us = p[1]
-        if not math.isfinite(interval_us):
-            return DENIED
-        if interval_us == 0:
-            self.streams.set_interval(name, None, now_s)
-        elif interval_us < 0:
-            self.streams.set_interval(name, 0.0, now_s)
-        else:
-            self.streams.set_interval(name, interval_us * 1e-6, now_s)
-        return ACCEPTED
-
-    def _cmd_get_message_interval(self, p: tuple[float, ...]) -> int:
-        name = _message_name(p[0])
-        if name is None or not self.streams.knows(name):
-            return DENIED
-        interval = self.streams.interval_s[name]
-        us = round(interval * 1e6) if interval > 0 else -1
-        self._outbox.append(mavlink2.MAVLink_message_interval_message(int(p[0]), us))
-        return ACCEPTED
-
-    def _cmd_request_message(self, p: tuple[float, ...], now_s: float) -> int:
-        name = _message_name(p[0])
-        if name == "AUTOPILOT_VERSION":
-            self._outbox.append(telemetry.autopilot_version(self))
-            return ACCEPTED
-        if name is not None and self.streams.knows(name):
-            built = telemetry.build(self, name, now_s, None)
-            if built is None:
-                return DENIED
-            self._outbox.append(built)
-            return ACCEPTED
-        return UNSUPPORTED
-
-    def _on_set_mode_msg(self, msg: Msg, now_s: float) -> None:
-        if not self._for_us(msg.target_system):
-            return
-        mode = self.ap.mode_name(msg.custom_mode, msg.base_mode)
-        if mode is not None:
-            self._request_mode(mode, now_s)
-
     # ------------------------------------------------------------------ setpoints
     def _reject_setpoint(self, reason: str) -> None:
         self.counters.ignored_setpoints += 1
@@ -720,85 +518,6 @@ class Vehicle:
         self.counters.setpoints += 1
         self._warned.clear()
 
-    # ------------------------------------------------------------------ params
-    def _param_value(self, name: str) -> Msg:
-        spec = self.params.spec(name)
-        wire = encode_param(self.params[name], spec, self.p.param_bytewise)
-        return mavlink2.MAVLink_param_value_message(
-            name.encode(), wire, spec.param_type, len(self.params), self.params.index(name)
-        )
-
-    def _on_param_request_list(self, msg: Msg, now_s: float) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        for spec in self.params.specs:
-            self._outbox.append(self._param_value(spec.name))
-
-    def _on_param_request_read(self, msg: Msg, now_s: float) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        name = _param_name(msg.param_id)
-        if msg.param_index >= 0:
-            if msg.param_index < len(self.params):
-                self._outbox.append(self._param_value(self.params.specs[msg.param_index].name))
-            return
-        if name in self.params:
-            self._outbox.append(self._param_value(name))
-
-    def _on_param_set(self, msg: Msg, now_s: float) -> None:
-        if not self._for_us(msg.target_system, msg.target_component):
-            return
-        name = _param_name(msg.param_id)
-        if name not in self.params:
-            return
-        spec = self.params.spec(name)
-        value = decode_param(float(msg.param_value), spec, self.p.param_bytewise)
-        if value is None:
-            self._say(SEV_WARNING, f"Param {name}: invalid value")
-            self._outbox.append(self._param_value(name))
-            return
-        if name == self.ap.sysid_param:
-            # Changing the system id would take effect after reboot on a real autopilot.
-            self._outbox.append(self._param_value(name))
-            return
-        self.params.set(name, value)
-        self._outbox.append(self._param_value(name))
-
-    # ------------------------------------------------------------------ misc inbound
-    def _on_timesync(self, msg: Msg, now_s: float) -> None:
-        if msg.tc1 == 0:
-            now_ns = round((now_s - self.boot_s) * 1e9)
-            self._outbox.append(mavlink2.MAVLink_timesync_message(now_ns, msg.ts1))
-
-    def _on_ping(self, msg: Msg, now_s: float) -> None:
-        if msg.target_system == 0 and msg.target_component == 0:
-            self._outbox.append(
-                mavlink2.MAVLink_ping_message(
-                    msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
-                )
-            )
-
-    def _on_mission_request_list(self, msg: Msg, now_s: float) -> None:
-        # No mission storage: an empty plan, so ground stations finish their download.
-        if self._for_us(msg.target_system, msg.target_component):
-            self._outbox.append(
-                mavlink2.MAVLink_mission_count_message(
-                    msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
-                )
-            )
-
-    def _on_mission_upload(self, msg: Msg, now_s: float) -> None:
-        if self._for_us(msg.target_system, msg.target_component):
-            self._say(SEV_WARNING, "Missions not supported by the mock")
-            self._outbox.append(
-                mavlink2.MAVLink_mission_ack_message(
-                    msg.get_srcSystem(),
-                    msg.get_srcComponent(),
-                    mavlink2.MAV_MISSION_UNSUPPORTED,
-                    msg.mission_type,
-                )
-            )
-
     # ------------------------------------------------------------------ outbound
     def _say(self, severity: int, text: str) -> None:
         self._outbox.append(mavlink2.MAVLink_statustext_message(severity, text.encode()[:50]))
@@ -806,19 +525,6 @@ class Vehicle:
     def _flush(self) -> list[Msg]:
         out, self._outbox = self._outbox, []
         return out
-
-
-def _message_name(msg_id: float) -> str | None:
-    if not math.isfinite(msg_id) or msg_id != int(msg_id):
-        return None
-    cls = mavlink2.mavlink_map.get(int(msg_id))
-    return None if cls is None else str(cls.msgname)
-
-
-def _param_name(raw: Any) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", errors="replace")
-    return str(raw).rstrip("\x00")
 
 
 def _rotate_yaw(v: tuple[float, float, float], yaw_rad: float) -> tuple[float, float, float]:
