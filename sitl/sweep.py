@@ -19,23 +19,30 @@ from bridge.guidance import MissionConfig
 from sitl.batch import BatchResult, parse_counts, parse_seeds, simulate
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_batch_arguments(p: argparse.ArgumentParser, duration_s: float) -> None:
+    """What every batch experiment takes: team sizes, seeds, duration, step, --json."""
     p.add_argument("--vehicles", default="3,5,8", help="comma list of team sizes (default 3,5,8)")
     p.add_argument("--seeds", default="0:100", help="START:STOP or a comma list (default 0:100)")
+    p.add_argument(
+        "--duration", type=float, default=duration_s, help=f"simulated seconds ({duration_s:g})"
+    )
+    p.add_argument("--dt", type=float, default=0.05, help="Euler step in seconds (0.05)")
+    p.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_batch_arguments(p, duration_s=600.0)
     p.add_argument(
         "--method",
         default="nf",
         help="comma list of nf (this project), dnf (B0: no spacing term), "
         "fim (B1: ascent on log det FIM); default nf",
     )
-    p.add_argument("--duration", type=float, default=600.0, help="simulated seconds (600)")
-    p.add_argument("--dt", type=float, default=0.05, help="Euler step in seconds (0.05)")
     p.add_argument("--radius", type=float, default=50.0, help="sweet-spot radius b2, m (50)")
     p.add_argument(
         "--collision-radius", type=float, default=5.0, help="collision radius delta_1, m (5)"
     )
     p.add_argument("--max-speed", type=float, default=5.0, help="speed limit v_max, m/s (5)")
-    p.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
 
 
 def summary_row(res: BatchResult) -> dict[str, Any]:

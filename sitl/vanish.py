@@ -44,6 +44,7 @@ from bridge.guidance.metrics import (
 )
 from bridge.guidance.nf import field, speed_scheduled, team_velocity
 from sitl.batch import parse_counts, parse_seeds, seeded_start
+from sitl.sweep import add_batch_arguments
 
 Array = NDArray[np.float64]
 POLICIES = ("forget", "avoid")
@@ -174,8 +175,7 @@ def summary_row(runs: list[VanishRun]) -> dict[str, Any]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--vehicles", default="3,5,8", help="comma list of team sizes (default 3,5,8)")
-    p.add_argument("--seeds", default="0:100", help="START:STOP or a comma list (default 0:100)")
+    add_batch_arguments(p, duration_s=400.0)
     p.add_argument(
         "--at",
         default="0,20,150",
@@ -188,9 +188,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="comma list: forget (drop the silent vehicle) and/or avoid (keep it as an "
         "obstacle, the bridge's behaviour); default both",
     )
-    p.add_argument("--duration", type=float, default=400.0, help="simulated seconds (400)")
-    p.add_argument("--dt", type=float, default=0.05, help="Euler step in seconds (0.05)")
-    p.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
 
 
 def _times(text: str) -> list[float]:
