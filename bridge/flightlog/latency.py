@@ -20,7 +20,6 @@ commands arrive late does not test the guidance. Pure: it reads a :class:`Flight
 
 from __future__ import annotations
 
-import base64
 import bisect
 import re
 import struct
@@ -30,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bridge.flightlog.reader import FlightLog
+from bridge.flightlog.replay import recorded_frames
 from bridge.mavlink.codec import MavlinkCodec
 
 __all__ = ["KEPT_UP_P99_S", "LatencyStats", "command_latency", "latency_summary"]
@@ -41,7 +41,7 @@ KEPT_UP_P99_S = 0.5
 
 MSGID_POSITION_TARGET_LOCAL_NED = 85
 _WANTED = frozenset({MSGID_POSITION_TARGET_LOCAL_NED})
-_VEHICLE_TOPIC = re.compile(r"^/vehicle/(\d+)/(setpoint|mavlink|guidance)$")
+_VEHICLE_TOPIC = re.compile(r"^/vehicle/(\d+)/(setpoint|guidance)$")
 
 
 @dataclass(frozen=True)
@@ -80,58 +80,46 @@ def _stats(values: list[float]) -> LatencyStats | None:
 
 def command_latency(log: FlightLog) -> tuple[dict[int, LatencyStats], LatencyStats | None]:
     """Per vehicle and over all vehicles; empty / None when nothing could be matched."""
-    sent: dict[int, dict[tuple[float, float, float], list[float]]] = defaultdict(
-        lambda: defaultdict(list)
-    )
-    reports: dict[int, list[tuple[float, tuple[float, float, float]]]] = defaultdict(list)
-    codecs: dict[int, MavlinkCodec] = {}
     window: dict[int, tuple[float, float]] = {}  # first and last guidance step
+    setpoints: dict[int, list[tuple[float, tuple[float, float, float]]]] = defaultdict(list)
     for m in log.messages:
         match = _VEHICLE_TOPIC.match(m.topic)
         if match is None:
             continue
-        sysid = int(match.group(1))
-        d = m.data
+        sysid, d = int(match.group(1)), m.data
+        t = float(d["t_s"])
         if match.group(2) == "guidance":
-            t = float(d["t_s"])
             lo, hi = window.get(sysid, (t, t))
             window[sysid] = (min(lo, t), max(hi, t))
+        else:
+            setpoints[sysid].append((t, _key(d["vn_m_s"], d["ve_m_s"], d["vd_m_s"])))
+    # Send times of each commanded value within the guidance phase, sorted once.
+    sent: dict[int, dict[tuple[float, float, float], list[float]]] = {}
+    for sysid, (lo, hi) in window.items():
+        by_key: dict[tuple[float, float, float], list[float]] = defaultdict(list)
+        for t, key in sorted(setpoints[sysid]):
+            if lo <= t <= hi:
+                by_key[key].append(t)
+        sent[sysid] = by_key
+    codecs: dict[int, MavlinkCodec] = {}
+    lat: dict[int, list[float]] = defaultdict(list)
+    for frame in recorded_frames(log, "in"):
+        if frame.sysid not in sent:
             continue
-        if match.group(2) == "setpoint":
-            key = _key(float(d["vn_m_s"]), float(d["ve_m_s"]), float(d["vd_m_s"]))
-            sent[sysid][key].append(float(d["t_s"]))
-            continue
-        if d.get("direction") != "in":
-            continue
-        codec = codecs.setdefault(sysid, MavlinkCodec(255, 0))
-        raw = base64.b64decode(d["data_b64"])
-        for msg in codec.parse_buffer(raw, wanted=_WANTED):
-            if msg.get_msgId() == MSGID_POSITION_TARGET_LOCAL_NED and msg.get_srcSystem() == sysid:
-                key = (float(msg.vx), float(msg.vy), float(msg.vz))
-                reports[sysid].append((msg.time_boot_ms / 1000.0, key))
-    per: dict[int, LatencyStats] = {}
-    everything: list[float] = []
-    for times in (t for by_key in sent.values() for t in by_key.values()):
-        times.sort()
-    for sysid, reps in sorted(reports.items()):
-        if sysid not in window:
-            continue
-        lo, hi = window[sysid]
-        lat: list[float] = []
-        for t_report, key in reps:
-            if not lo <= t_report <= hi:
+        lo, hi = window[frame.sysid]
+        codec = codecs.setdefault(frame.sysid, MavlinkCodec(255, 0))
+        for msg in codec.parse_buffer(frame.raw, wanted=_WANTED):
+            if msg.get_msgId() != MSGID_POSITION_TARGET_LOCAL_NED:
                 continue
-            times = [t for t in sent[sysid].get(key, ()) if lo <= t <= hi]
-            if not times:
+            t_report = msg.time_boot_ms / 1000.0
+            if msg.get_srcSystem() != frame.sysid or not lo <= t_report <= hi:
                 continue
-            i = bisect.bisect_right(times, t_report)  # sends are in time order
+            times = sent[frame.sysid].get((float(msg.vx), float(msg.vy), float(msg.vz)), [])
+            i = bisect.bisect_right(times, t_report)
             if i > 0:
-                lat.append(t_report - times[i - 1])
-        stats = _stats(lat)
-        if stats is not None:
-            per[sysid] = stats
-            everything += lat
-    return per, _stats(everything)
+                lat[frame.sysid].append(t_report - times[i - 1])
+    per = {sysid: st for sysid in sorted(lat) if (st := _stats(lat[sysid])) is not None}
+    return per, _stats([x for sysid in sorted(lat) for x in lat[sysid]])
 
 
 def latency_summary(log: FlightLog) -> dict[str, object]:
