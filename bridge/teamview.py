@@ -20,10 +20,8 @@ from bridge.frames import MissionFrame
 from bridge.guidance import MissionConfig
 from bridge.guidance.fisher import eta_d
 from bridge.guidance.metrics import (
-    ETA_D_MIN,
-    RADIAL_ERROR_MAX,
-    SPACING_ERROR_MAX_DEG,
     min_pair_distance_m,
+    mission_met,
     radial_error,
     spacing_error_deg,
 )
@@ -146,12 +144,9 @@ class FlightTracker:
         rad = float(radial_error(q, self.target_ne_m, self.cfg))
         sp = float(spacing_error_deg(q, self.target_ne_m))
         mind = float(min_pair_distance_m(q)) if len(vs) > 1 else float("inf")
-        ok = (
-            (airborne == len(vs) or not self.require_airborne)
-            and eta >= ETA_D_MIN
-            and rad <= RADIAL_ERROR_MAX
-            and sp <= SPACING_ERROR_MAX_DEG
-            and self.min_distance_seen_m >= self.cfg.collision_radius_m
+        collided = self.min_distance_seen_m < self.cfg.collision_radius_m
+        ok = (airborne == len(vs) or not self.require_airborne) and mission_met(
+            eta, rad, sp, collided=collided
         )
         if ok and self._ok_since is None:
             self._ok_since = self.sim_time_s

@@ -34,11 +34,9 @@ from bridge.errors import ConfigError
 from bridge.guidance import MissionConfig
 from bridge.guidance.fisher import eta_d
 from bridge.guidance.metrics import (
-    ETA_D_MIN,
-    RADIAL_ERROR_MAX,
-    SPACING_ERROR_MAX_DEG,
     convergence_time_s,
     min_pair_distance_m,
+    mission_met,
     radial_error,
     spacing_error_deg,
 )
@@ -131,12 +129,7 @@ def simulate_vanish(
         rad_end = float(rad_rest[r, -1])
         sp_end = float(spacing_error_deg(rest, np.zeros(2)))
         collided = bool(d_min[r] < cfg.collision_radius_m)
-        ok = (
-            eta_end >= ETA_D_MIN
-            and rad_end <= RADIAL_ERROR_MAX
-            and sp_end <= SPACING_ERROR_MAX_DEG
-            and not collided
-        )
+        ok = mission_met(eta_end, rad_end, sp_end, collided=collided)
         out.append(
             VanishRun(
                 seed=int(seed),

@@ -143,6 +143,17 @@ class RunMetrics:
         return asdict(self)
 
 
+def mission_met(eta: float, radial: float, spacing_deg: float, *, collided: bool) -> bool:
+    """guidance.md's success rule: eta_D >= 0.999, radial error <= 1 %, spacing error
+    <= 1 deg, and no pair ever closer than delta_1."""
+    return (
+        eta >= ETA_D_MIN
+        and radial <= RADIAL_ERROR_MAX
+        and spacing_deg <= SPACING_ERROR_MAX_DEG
+        and not collided
+    )
+
+
 def convergence_time_s(t_s: Array, eta: Array, radial: Array) -> float | None:
     """First time after which eta_D >= 0.999 and radial error <= 1 % hold to the end."""
     ok = (eta >= ETA_D_MIN) & (radial <= RADIAL_ERROR_MAX)
@@ -169,12 +180,7 @@ def summarize(
     radial_end = float(radial_series[-1])
     spacing_end = float(spacing_error_deg(q_final_ne_m, target_ne_m))
     min_d = float(np.min(min_distance_series_m))
-    success = (
-        eta_end >= ETA_D_MIN
-        and radial_end <= RADIAL_ERROR_MAX
-        and spacing_end <= SPACING_ERROR_MAX_DEG
-        and collisions == 0
-    )
+    success = mission_met(eta_end, radial_end, spacing_end, collided=collisions > 0)
     return RunMetrics(
         eta_d=eta_end,
         info_ratio=float(info_ratio(q_final_ne_m, target_ne_m, cfg)),
