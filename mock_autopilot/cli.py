@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 from bridge.errors import BridgeError, ConfigError
 from mock_autopilot.config import MAX_VEHICLES, MockConfig
+from mock_autopilot.dynamics import PRESETS
 from mock_autopilot.errors import PortInUseError
 from mock_autopilot.server import MockServer, run
 
@@ -139,17 +140,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g = p.add_argument_group("dynamics and faults")
     g.add_argument(
+        "--dynamics",
+        choices=list(PRESETS),
+        default="integrator",
+        help="vehicle model: integrator (default, the paper's q' = u), px4-sih or "
+        "arducopter-sitl (fitted to the real firmware: docs/mock_autopilot.md, Calibration)",
+    )
+    g.add_argument(
         "--tau-s",
         type=float,
-        default=0.0,
-        help="first-order velocity time constant (s); 0 = single integrator",
+        default=None,
+        help="first-order velocity time constant (s); default: the model's (integrator: 0 = v = u)",
     )
     g.add_argument("--wind", default="0,0", help="constant wind drift N,E (m/s) while airborne")
     g.add_argument(
         "--pos-noise-m",
         type=float,
-        default=0.0,
-        help="std. dev. of Gaussian noise on reported positions (m, per axis)",
+        default=None,
+        help="std. dev. of white Gaussian noise on reported positions (m, per axis); "
+        "default: the model's (integrator: 0)",
     )
     g.add_argument(
         "--ekf-init-s",
@@ -224,6 +233,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         line_bearing_deg=args.line_bearing,
         seed=args.seed,
         sysid_base=args.sysid_base,
+        dynamics=args.dynamics,
         tau_s=args.tau_s,
         wind_ne_m_s=(wind_n, wind_e),
         pos_noise_m=args.pos_noise_m,

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import pymap3d
 
 from bridge.errors import ConfigError
+from mock_autopilot.dynamics import preset
 from mock_autopilot.personality import PERSONALITIES
 from mock_autopilot.vehicle import VehicleConfig
 
@@ -42,9 +43,12 @@ class MockConfig:
     line_bearing_deg: float = 90.0
     seed: int = 0
     sysid_base: int = 1
-    tau_s: float = 0.0
+    #: Vehicle model (mock_autopilot.dynamics.PRESETS); ``tau_s`` / ``pos_noise_m``
+    #: replace its values when not None.
+    dynamics: str = "integrator"
+    tau_s: float | None = None
     wind_ne_m_s: tuple[float, float] = (0.0, 0.0)
-    pos_noise_m: float = 0.0
+    pos_noise_m: float | None = None
     ekf_init_s: float | None = None
     failsafe: str = "hold"
     telemetry_hz: float | None = None
@@ -85,11 +89,14 @@ class MockConfig:
             raise ConfigError("layout", self.layout, "unknown", "use line or grid")
         if not 1 <= self.sysid_base <= 256 - self.vehicles:
             raise ConfigError("sysid_base", self.sysid_base, "sysid_base + N - 1 must be <= 255")
-        if not (math.isfinite(self.tau_s) and self.tau_s >= 0.0):
+        preset(self.dynamics)
+        if self.tau_s is not None and not (math.isfinite(self.tau_s) and self.tau_s >= 0.0):
             raise ConfigError("tau_s", self.tau_s, "must be >= 0 (0 = single integrator)")
         if not all(math.isfinite(w) for w in self.wind_ne_m_s):
             raise ConfigError("wind", self.wind_ne_m_s, "must be finite N,E in m/s")
-        if not (math.isfinite(self.pos_noise_m) and self.pos_noise_m >= 0.0):
+        if self.pos_noise_m is not None and not (
+            math.isfinite(self.pos_noise_m) and self.pos_noise_m >= 0.0
+        ):
             raise ConfigError("pos_noise_m", self.pos_noise_m, "must be >= 0")
         if self.ekf_init_s is not None and not (
             math.isfinite(self.ekf_init_s) and self.ekf_init_s >= 0.0
@@ -141,6 +148,7 @@ class MockConfig:
             home_lat_deg=float(lat),
             home_lon_deg=float(lon),
             home_alt_m=float(alt),
+            dynamics=preset(self.dynamics),
             tau_s=self.tau_s,
             wind_ne_m_s=self.wind_ne_m_s,
             pos_noise_m=self.pos_noise_m,

@@ -1,4 +1,4 @@
-"""Vehicle dynamics: a planar integrator with vertical motion, advanced on simulated time.
+"""Vehicle dynamics: a planar velocity response with vertical motion, on simulated time.
 
 State, in the vehicle's local NED frame about its own home (metres, m/s):
 
@@ -8,6 +8,10 @@ Horizontal, with the commanded velocity ``u`` saturated at ``|u| <= v_max``:
 
     tau = 0 (default, the paper's single integrator):  v = u
     tau > 0 (first-order response):                     dv/dt = (u - v) / tau
+    a vehicle model (``mock_autopilot.dynamics``, ``--dynamics px4-sih`` etc.): an
+    acceleration limit and a slow second part, ``dynamics.advance_xy``
+
+and vertically the first-order response with the same tau,
 
 integrated exactly for piecewise-constant ``u``, so the result does not depend on how a
 time interval is split into steps (``--speed`` independence). A constant wind ``w``
@@ -20,6 +24,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+from mock_autopilot.dynamics import Dynamics, advance_xy_floats
 
 __all__ = ["Command", "VehicleState", "advance"]
 
@@ -36,6 +42,16 @@ class VehicleState:
     vd_m_s: float = 0.0
     yaw_rad: float = 0.0
     on_ground: bool = True
+    #: Internal state of a vehicle model (dynamics.XYState): its velocity reference and
+    #: the slow part of the velocity (the fast part is v - slow).
+    ref_n_m_s: float = 0.0
+    ref_e_m_s: float = 0.0
+    slow_n_m_s: float = 0.0
+    slow_e_m_s: float = 0.0
+
+    def rest(self) -> None:
+        self.vn_m_s = self.ve_m_s = self.vd_m_s = 0.0
+        self.ref_n_m_s = self.ref_e_m_s = self.slow_n_m_s = self.slow_e_m_s = 0.0
 
 
 @dataclass(frozen=True)
@@ -68,18 +84,27 @@ def advance(
     *,
     tau_s: float = 0.0,
     wind_ne_m_s: tuple[float, float] = (0.0, 0.0),
+    model: Dynamics | None = None,
 ) -> None:
-    """Advance ``state`` by ``dt_s`` seconds under ``cmd`` (in place)."""
+    """Advance ``state`` by ``dt_s`` seconds under ``cmd`` (in place).
+
+    ``model`` (a vehicle model) takes the horizontal axes, and its ``tau_s`` the
+    vertical; without one, ``tau_s`` applies to all three axes.
+    """
     if dt_s <= 0.0:
         return
     un, ue = saturate_xy(cmd.vn_m_s, cmd.ve_m_s, cmd.v_max_xy_m_s)
     ud = min(max(cmd.vd_m_s, -cmd.v_max_up_m_s), cmd.v_max_down_m_s)
     if state.on_ground and ud >= 0.0:
-        state.vn_m_s = state.ve_m_s = state.vd_m_s = 0.0
+        state.rest()
         state.down_m = 0.0
         return
     state.on_ground = False
-    if tau_s > 0.0:
+    if model is not None:
+        tau_s = model.tau_s
+    if model is not None and not (math.isinf(model.accel_max_m_s2) and model.fast_gain == 1.0):
+        _advance_model(state, model, (un, ue), ud, dt_s)
+    elif tau_s > 0.0:
         # Exact solution of dv/dt = (u - v)/tau over dt for constant u:
         # v(dt) = u + (v0 - u) e^{-dt/tau};  p(dt) = p0 + u dt + (v0 - u) tau (1 - e^{-dt/tau})
         decay = math.exp(-dt_s / tau_s)
@@ -103,8 +128,29 @@ def advance(
     if state.down_m >= 0.0:
         # Touched the ground (landing or a descent command at low altitude).
         state.down_m = 0.0
-        state.vn_m_s = state.ve_m_s = state.vd_m_s = 0.0
+        state.rest()
         state.on_ground = True
+
+
+def _advance_model(
+    state: VehicleState, model: Dynamics, u_ne: tuple[float, float], ud: float, dt_s: float
+) -> None:
+    st = (state.ref_n_m_s, state.ref_e_m_s, state.vn_m_s - state.slow_n_m_s,
+          state.ve_m_s - state.slow_e_m_s, state.slow_n_m_s, state.slow_e_m_s)  # fmt: skip
+    (rn, re, fn, fe, sn, se), (dn, de) = advance_xy_floats(model, st, u_ne, dt_s)
+    state.north_m += dn
+    state.east_m += de
+    state.vn_m_s, state.ve_m_s = fn + sn, fe + se
+    state.ref_n_m_s, state.ref_e_m_s = rn, re
+    state.slow_n_m_s, state.slow_e_m_s = sn, se
+    if model.tau_s > 0.0:
+        decay = math.exp(-dt_s / model.tau_s)
+        v0 = state.vd_m_s
+        state.vd_m_s = ud + (v0 - ud) * decay
+        state.down_m += ud * dt_s + (v0 - ud) * model.tau_s * (1.0 - decay)
+    else:
+        state.vd_m_s = ud
+        state.down_m += ud * dt_s
 
 
 def _wrap(angle_rad: float) -> float:

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 from bridge.mavlink.autopilots import TYPE_MASK_POSITION
 from bridge.mavlink.codec import mavlink2
+from mock_autopilot.dynamics import wander_ne
 
 if TYPE_CHECKING:
     from mock_autopilot.vehicle import Vehicle, VehicleConfig
@@ -56,17 +57,23 @@ def position_noise(cfg: VehicleConfig, time_boot_ms: int) -> tuple[float, float,
     """Gaussian position noise as a pure function of (seed, instance, time_boot_ms).
 
     Counter-based rather than a stream of draws, so a report at a given simulated
-    time carries the same noise at any --speed and however the ticks fell.
+    time carries the same noise at any --speed and however the ticks fell. The model's
+    slow wander (``dynamics.wander_ne``, horizontal) is added to the white part.
     """
-    sigma = cfg.pos_noise_m
+    model = cfg.model
+    sigma = model.pos_noise_m
+    wn, we = 0.0, 0.0
+    if model.wander_m > 0.0:
+        w = wander_ne(model, cfg.seed, cfg.instance, time_boot_ms / 1000.0)
+        wn, we = float(w[0]), float(w[1])
     if sigma <= 0.0:
-        return (0.0, 0.0, 0.0)
+        return (wn, we, 0.0)
     key = f"{cfg.seed}/{cfg.instance}/{time_boot_ms}".encode()
     u = struct.unpack("<4I", hashlib.blake2b(key, digest_size=16).digest())
     u1, u2, u3, u4 = ((x + 0.5) / 4294967296.0 for x in u)  # in (0, 1)
     r1 = sigma * math.sqrt(-2.0 * math.log(u1))
     r2 = sigma * math.sqrt(-2.0 * math.log(u3))
-    return (r1 * math.cos(2 * math.pi * u2), r1 * math.sin(2 * math.pi * u2),
+    return (wn + r1 * math.cos(2 * math.pi * u2), we + r1 * math.sin(2 * math.pi * u2),
             r2 * math.cos(2 * math.pi * u4))  # fmt: skip
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 from bridge.mavlink.autopilots import (
@@ -44,6 +45,7 @@ from bridge.mavlink.autopilots import (
 from bridge.mavlink.codec import mavlink2
 from mock_autopilot import physics, telemetry
 from mock_autopilot.commands import CommandHandlers
+from mock_autopilot.dynamics import PRESETS, Dynamics
 from mock_autopilot.gcs_protocol import GcsProtocol
 from mock_autopilot.geodesy import NedToGeodetic
 from mock_autopilot.mavconst import SEV_CRITICAL, SEV_INFO, SEV_WARNING, LandedState
@@ -83,15 +85,22 @@ class VehicleConfig:
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
-    tau_s: float = 0.0
+    #: The vehicle model (``--dynamics``); ``tau_s`` and ``pos_noise_m``, when given,
+    #: replace the model's own values (``model`` is the result).
+    dynamics: Dynamics = PRESETS["integrator"]
+    tau_s: float | None = None
     wind_ne_m_s: tuple[float, float] = (0.0, 0.0)
-    pos_noise_m: float = 0.0
+    pos_noise_m: float | None = None
     ekf_init_s: float | None = None
     failsafe: str = "hold"
     telemetry_hz: float | None = None
     seed: int = 0
     unix_start_us: int = 0
     param_overrides: tuple[tuple[str, float], ...] = ()
+
+    @cached_property
+    def model(self) -> Dynamics:
+        return self.dynamics.with_overrides(tau_s=self.tau_s, pos_noise_m=self.pos_noise_m)
 
 
 @dataclass
@@ -243,7 +252,7 @@ class Vehicle(CommandHandlers, GcsProtocol):
             self.state,
             cmd,
             dt_s,
-            tau_s=self.cfg.tau_s,
+            model=self.cfg.model,
             wind_ne_m_s=self.cfg.wind_ne_m_s if not was_on_ground else (0.0, 0.0),
         )
         if self.state.on_ground and not was_on_ground:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+from typing import Any
 
 import pymap3d
 import pytest
@@ -24,6 +25,7 @@ from bridge.mavlink.autopilots import (
 from bridge.mavlink.codec import MavlinkCodec
 from mock_autopilot import physics
 from mock_autopilot.config import MockConfig
+from mock_autopilot.dynamics import PRESETS
 from mock_autopilot.streams import StreamScheduler
 
 # ---------------------------------------------------------------- shared tables
@@ -150,9 +152,12 @@ def _scripted_flight(dt_s: float, personality: str, **cfg: object) -> list[tuple
 
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
-@pytest.mark.parametrize("tau_s", [0.0, 0.5])
-def test_trajectory_independent_of_step_pattern(personality: str, tau_s: float) -> None:
-    cfg = {"tau_s": tau_s, "wind_ne_m_s": (0.3, -0.2)}
+@pytest.mark.parametrize(
+    "model", [{"tau_s": 0.0}, {"tau_s": 0.5}]
+    + [{"dynamics": PRESETS[name]} for name in ("px4-sih", "arducopter-sitl")],
+)  # fmt: skip
+def test_trajectory_independent_of_step_pattern(personality: str, model: dict[str, Any]) -> None:
+    cfg = {**model, "wind_ne_m_s": (0.3, -0.2)}
     fine = _scripted_flight(0.02, personality, **cfg)  # --speed 1 at 50 Hz ticks
     coarse = _scripted_flight(0.2, personality, **cfg)  # --speed 10 at 50 Hz ticks
     assert len(fine) == len(coarse)
