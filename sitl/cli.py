@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from bridge.errors import BridgeError
-from sitl import fly, sweep, vanish
+from sitl import calibrate, fly, sweep, vanish
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,6 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fly.add_arguments(p_fly)
     p_fly.set_defaults(func=fly.run)
+    p_cal = sub.add_parser(
+        "calibrate",
+        help="record one vehicle's velocity-step responses (firmware or mock) to a JSON trace",
+        description=calibrate.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    calibrate.add_arguments(p_cal)
+    p_cal.set_defaults(func=calibrate.run)
     p_demo = sub.add_parser(
         "demo", help="fly the default scenario (make demo)", description=fly.demo.__doc__
     )
