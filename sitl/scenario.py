@@ -26,7 +26,8 @@ Schema (every table and key optional; defaults = the built-in default scenario):
     speed = 1.0                           # simulation speed factor
     home = [47.397742, 8.545594, 488.0]   # instance 0's home, LAT, LON, ALT (m AMSL)
     spacing_m = 10.0                      # distance between neighbouring homes
-    tau_s = 0.0                           # velocity response time constant (0 = integrator)
+    dynamics = "integrator"               # vehicle model: integrator | px4-sih | arducopter-sitl
+    # tau_s = 0.0                         # velocity time constant (default: the model's)
     seed = 0
     extra_args = []                       # more mock-autopilot flags, verbatim
 
@@ -47,6 +48,7 @@ from typing import Any
 
 from bridge.errors import ConfigError
 from bridge.guidance import MissionConfig
+from mock_autopilot.dynamics import PRESETS
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 # About 100 m north and 20 m east of the default home: the team, parked on a line,
@@ -65,6 +67,7 @@ _MISSION = {
     "geofence_radius_m",
 }
 _SIM = {"vehicles", "personality", "speed", "home", "spacing_m", "tau_s", "seed", "extra_args"}
+_SIM |= {"dynamics"}
 _HARNESS = {"duration_s", "settle_s"}
 
 
@@ -75,9 +78,10 @@ class SimSpec:
     speed: float = 1.0
     home: tuple[float, float, float] = DEFAULT_HOME
     spacing_m: float = 10.0
-    tau_s: float = 0.0
+    tau_s: float | None = None
     seed: int = 0
     extra_args: tuple[str, ...] = ()
+    dynamics: str = "integrator"
 
 
 @dataclass(frozen=True)
@@ -143,7 +147,10 @@ class Scenario:
         _positive("sim.speed", s.speed)
         _positive("harness.duration_s", self.duration_s)
         _non_negative("harness.settle_s", self.settle_s)
-        _non_negative("sim.tau_s", s.tau_s)
+        if s.tau_s is not None:
+            _non_negative("sim.tau_s", s.tau_s)
+        if s.dynamics not in PRESETS:
+            raise ConfigError("sim.dynamics", s.dynamics, f"use one of {', '.join(PRESETS)}")
         _positive("sim.spacing_m", s.spacing_m)
         if len(s.home) != 3 or not all(math.isfinite(v) for v in s.home):
             raise ConfigError("sim.home", list(s.home), "expected [LAT, LON, ALT]")

@@ -36,6 +36,7 @@ def test_builtin_default_equals_the_written_default() -> None:
         ("[mission]\nradius = 3", "mission.radius"),
         ("[sim]\nvehicles = 0", "sim.vehicles"),
         ("[sim]\npersonality = 'inav'", "sim.personality"),
+        ("[sim]\ndynamics = 'px5-sih'", "sim.dynamics"),
         ("[sim]\nspeed = -1", "sim.speed"),
         ("[sim]\nvehicles = 40", "n"),
         ("[sim]\nspacing_m = 4", "sim.spacing_m"),
@@ -136,3 +137,14 @@ def test_tracker_reads_decoded_mavlink_messages() -> None:
     assert st.sim_time_s == pytest.approx(12.0)  # from time_boot_ms; the no-fix one skipped
     assert st.seen == 2 and st.airborne == 2 and st.modes == {1: "OFFBOARD", 2: "OFFBOARD"}
     assert st.min_distance_m == pytest.approx(100.0, abs=0.05)
+
+
+def test_the_vehicle_model_reaches_the_mock(tmp_path: Path) -> None:
+    ports = Ports(base=20000, gcs=20100, peer_base=21000)
+    default = plan_flight(load_scenario(None), ports, tmp_path, 1).mock.argv
+    assert default[default.index("--dynamics") + 1] == "integrator"
+    assert "--tau-s" not in default  # the model's own lag, unless the scenario sets one
+    s = parse_scenario("[sim]\ndynamics = 'px4-sih'\ntau_s = 0.3")
+    argv = plan_flight(s, ports, tmp_path, 1).mock.argv
+    assert argv[argv.index("--dynamics") + 1] == "px4-sih"
+    assert argv[argv.index("--tau-s") + 1] == "0.3"
