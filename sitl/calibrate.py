@@ -103,6 +103,29 @@ def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return int(s.getsockname()[1])
 
 
+def _port_free(port: int, kind: int) -> bool:
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_instance(sim: str, first: int = 7, last: int = 40) -> int:
+    """The first instance number >= ``first`` whose main ports are free now (PX4: UDP
+    14540+i, 14580+i, 18570+i; ArduPilot: TCP 5760+10i, 5762+10i, UDP 5501+10i)."""
+    for i in range(first, last + 1):
+        if sim == "px4":
+            ports = [(p, socket.SOCK_DGRAM) for p in (14540 + i, 14580 + i, 18570 + i)]
+        else:
+            ports = [(5760 + 10 * i, socket.SOCK_STREAM), (5762 + 10 * i, socket.SOCK_STREAM),
+                     (5501 + 10 * i, socket.SOCK_DGRAM)]  # fmt: skip
+        if all(_port_free(p, k) for p, k in ports):
+            return i
+    raise CalibrationError(f"no free {sim} instance in {first}..{last}")
+
+
 def _wait_listening(port: int, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while True:

@@ -99,22 +99,33 @@ def _build(env: str) -> str:
 @pytest.mark.realsitl
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_recording_real_px4_gives_a_trace_the_preset_matches() -> None:
-    from sitl.calibrate import record
+@pytest.mark.parametrize(
+    ("sim", "env", "preset", "speed"),
+    [
+        ("px4", "NF_PX4_SITL", "px4-sih", 4.0),
+        ("ardupilot", "NF_ARDUPILOT_SITL", "arducopter-sitl", 10.0),
+    ],
+)
+def test_recording_real_firmware_gives_a_trace_its_preset_matches(
+    sim: str, env: str, preset: str, speed: float
+) -> None:
+    from sitl.calibrate import free_instance, record
 
-    _build("NF_PX4_SITL")
-    # A shorter flight than the committed one, at 4x: the same manoeuvres, 6 s each.
+    _build(env)
+    # A shorter flight than the committed ones, faster than real time: the same
+    # manoeuvres, 6 s each. Instances from 9 up: clear of the 0..6 other tests use.
     short = (("hover", 4.0, (0.0, 0.0)), ("step_up", 6.0, (3.0, 0.0)),
              ("turn", 6.0, (0.0, 3.0)), ("step_down", 6.0, (0.0, 0.0)))  # fmt: skip
-    trace = record("px4", "px4", instance=9, speed=4.0, schedule=short, settle_s=4.0)
-    doc = trace.as_json()
+    instance = free_instance(sim, first=9)
+    trace = record(sim, sim, instance=instance, speed=speed, schedule=short, settle_s=4.0)
+    s = trace.as_json()["samples"]
     tr = cal.Trace(
-        sim=doc["sim"],
-        dynamics=doc["dynamics"],
-        segments=tuple(doc["segments"]),
-        t_s=np.asarray(doc["samples"]["t_s"]),
-        pos_ne_m=np.column_stack([doc["samples"]["north_m"], doc["samples"]["east_m"]]),
-        vel_ne_m_s=np.column_stack([doc["samples"]["vn_m_s"], doc["samples"]["ve_m_s"]]),
+        sim=trace.sim,
+        dynamics=trace.dynamics,
+        segments=tuple(trace.segments),
+        t_s=np.asarray(s["t_s"]),
+        pos_ne_m=np.column_stack([s["north_m"], s["east_m"]]),
+        vel_ne_m_s=np.column_stack([s["vn_m_s"], s["ve_m_s"]]),
     )
-    for manoeuvre, e in cal.errors(tr, cal.replay(PRESETS["px4-sih"], tr)).items():
-        assert e < cal.ACCEPT, f"{manoeuvre}: {100 * e:.1f} %"
+    for manoeuvre, e in cal.errors(tr, cal.replay(PRESETS[preset], tr)).items():
+        assert e < cal.ACCEPT, f"{sim} {manoeuvre}: {100 * e:.1f} %"
