@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mock_autopilot import physics
-from mock_autopilot.dynamics import PRESETS, Dynamics, XYState, wander_ne
+from mock_autopilot.dynamics import PRESETS, Dynamics, Wander, XYState, wander_ne
 
 Array = NDArray[np.float64]
 
@@ -167,11 +167,13 @@ def model_hover_std(model: Dynamics, trace: Trace, instances: int = 200) -> floa
     position (wander only; the white part is a few mm) over the trace's hover window."""
     w = trace.window("hover", HOVER_SKIP_S)
     t = trace.t_s[w]
-    stds = []
-    for i in range(instances):
-        p = np.stack([wander_ne(model, 0, i, float(tt)) for tt in t])
-        stds.append(hover_noise(t, p)["std_m"])
-    return float(np.mean(stds))
+    if model.wander_m == 0.0:
+        return 0.0
+    wander = Wander(model, [0], instances)
+    # (instances, 2, terms, samples) -> (instances, samples, 2)
+    phase = wander.omega[0, ..., None] * t + wander.phase[0, ..., None]
+    p = wander.amp * np.cos(phase).sum(axis=2).transpose(0, 2, 1)
+    return float(np.mean([hover_noise(t, p[i])["std_m"] for i in range(instances)]))
 
 
 # ---------------------------------------------------------------------- fitting

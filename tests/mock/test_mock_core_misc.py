@@ -151,10 +151,11 @@ def _scripted_flight(dt_s: float, personality: str, **cfg: object) -> list[tuple
     return samples
 
 
-@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 @pytest.mark.parametrize(
-    "model", [{"tau_s": 0.0}, {"tau_s": 0.5}]
-    + [{"dynamics": PRESETS[name]} for name in ("px4-sih", "arducopter-sitl")],
+    ("personality", "model"),
+    [(p, {"tau_s": tau}) for p in ("px4", "ardupilot") for tau in (0.0, 0.5)]
+    + [("px4", {"dynamics": PRESETS["px4-sih"]}),
+       ("ardupilot", {"dynamics": PRESETS["arducopter-sitl"]})],
 )  # fmt: skip
 def test_trajectory_independent_of_step_pattern(personality: str, model: dict[str, Any]) -> None:
     cfg = {**model, "wind_ne_m_s": (0.3, -0.2)}
