@@ -1,7 +1,20 @@
 """In-process batch simulation: many seeded runs of one method at once.
 
-Single-integrator vehicles q' = u (paper eq. 1), forward Euler, vectorised over
-runs and vehicles (no Python loop over vehicles or runs per step). No MAVLink.
+Vectorised over runs and vehicles (no Python loop over vehicles or runs per step), no
+MAVLink. The guidance law is evaluated every ``dt`` on the positions the vehicles
+report and its velocity command held for the step. The vehicles follow it as the
+mock's model ``dynamics`` does (``mock_autopilot.dynamics``, the same presets):
+
+* ``integrator`` (default): single-integrator vehicles q' = u (paper eq. 1), forward
+  Euler, exactly as before;
+* ``px4-sih``, ``arducopter-sitl``: ``dynamics.advance_xy`` (exact for the held
+  command), and the reported positions carry the model's noise (its slow wander,
+  ``dynamics.Wander``, per (seed, vehicle), and white noise drawn per step from the
+  run's seed).
+
+``judge`` says which positions the metrics are computed from: ``reported`` (default),
+what the guidance sees and what ``nf-sitl fly`` judges a real firmware's flight by (its
+GCS stream), or ``truth``, where the vehicles really are. They differ only with noise.
 """
 
 from __future__ import annotations
@@ -24,11 +37,13 @@ from bridge.guidance.metrics import (
     summarize,
 )
 from bridge.guidance.nf import team_velocity
+from mock_autopilot.dynamics import Wander, XYState, advance_xy, preset
 
 Array = NDArray[np.float64]
 VelocityLaw = Callable[[Array, Array, MissionConfig], Array]
 
 METHODS = ("nf", "dnf", "fim")
+JUDGES = ("reported", "truth")
 
 
 def velocity_law(method: str, cfg: MissionConfig) -> tuple[VelocityLaw, MissionConfig]:
@@ -71,6 +86,8 @@ class BatchResult:
     method: str
     n: int
     seeds: tuple[int, ...]
+    dynamics: str
+    judge: str
     metrics: tuple[RunMetrics, ...]
     target_ne_m: Array
     final_ne_m: Array
@@ -83,7 +100,10 @@ class BatchResult:
         """One JSON-ready record per run (the ``nf-sitl sweep --json`` contract)."""
         out = []
         for i, (seed, m) in enumerate(zip(self.seeds, self.metrics, strict=True)):
-            rec: dict[str, Any] = {"method": self.method, "n": self.n, "seed": seed}
+            rec: dict[str, Any] = {
+                "method": self.method, "n": self.n, "seed": seed,
+                "dynamics": self.dynamics, "judged_on": self.judge,
+            }  # fmt: skip
             rec.update(m.as_dict())
             rec["target_north_east_m"] = [float(v) for v in self.target_ne_m]
             rec["final_north_east_m"] = [[float(a), float(b)] for a, b in self.final_ne_m[i]]
@@ -100,13 +120,20 @@ def simulate(
     dt_s: float = 0.05,
     record_every: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    dynamics: str = "integrator",
+    judge: str = "reported",
 ) -> BatchResult:
-    """Run every seed of one method and team size at once."""
+    """Run every seed of one method and team size at once, on the vehicle model
+    ``dynamics`` (a name in ``mock_autopilot.dynamics.PRESETS``), with the metrics
+    computed from the ``judge`` positions (``JUDGES``)."""
     if dt_s <= 0 or not np.isfinite(dt_s):
         raise ConfigError("dt", dt_s, "must be a positive number of seconds")
     if duration_s <= 0 or not np.isfinite(duration_s):
         raise ConfigError("duration", duration_s, "must be a positive number of seconds")
     cfg.check_team(n)
+    model = preset(dynamics)
+    if judge not in JUDGES:
+        raise ConfigError("judge", judge, f"use one of {', '.join(JUDGES)}")
     law, law_cfg = velocity_law(method, cfg)
     target = np.zeros(2)
     q0 = np.stack([seeded_start(s, n, cfg, target) for s in seeds])
@@ -119,21 +146,39 @@ def simulate(
     mind = np.empty((runs, steps + 1))
     rec: list[Array] = []
     q = q0.copy()
+    xy = XYState.at_rest((runs, n))
+    wander = Wander(model, seeds, n) if model.wander_m > 0.0 else None
+    white = np.random.default_rng([0x5EED, *(int(s) for s in seeds)])
+    seen = q
     for k in range(steps + 1):
-        eta[:, k] = eta_d(q, tgt, cfg)
-        rad[:, k] = radial_error(q, tgt, cfg)
-        mind[:, k] = min_pair_distance_m(q)
+        if not model.instant:
+            seen = q
+            if wander is not None:
+                seen = seen + wander.at(k * dt_s)
+            if model.pos_noise_m > 0.0:
+                seen = seen + white.normal(0.0, model.pos_noise_m, size=q.shape)
+        else:
+            seen = q
+        judged = seen if judge == "reported" else q
+        eta[:, k] = eta_d(judged, tgt, cfg)
+        rad[:, k] = radial_error(judged, tgt, cfg)
+        mind[:, k] = min_pair_distance_m(judged)
         if record_every and k % record_every == 0:
             rec.append(q.copy())
         if k == steps:
             break
-        q = q + dt_s * law(q, tgt, law_cfg)
+        if model.instant:
+            q = q + dt_s * law(q, tgt, law_cfg)
+        else:
+            xy, disp = advance_xy(model, xy, law(seen, tgt, law_cfg), dt_s)
+            q = q + disp
         if progress is not None and k % 200 == 0:
             progress(k, steps)
     if progress is not None:
         progress(steps, steps)
+    final = seen if judge == "reported" else q
     metrics = tuple(
-        summarize(t, eta[r], rad[r], mind[r], q0[r], q[r], target, cfg) for r in range(runs)
+        summarize(t, eta[r], rad[r], mind[r], q0[r], final[r], target, cfg) for r in range(runs)
     )
     traj = np.stack(rec, axis=1) if rec else None
     t_rec = t[::record_every] if record_every else None
@@ -141,6 +186,8 @@ def simulate(
         method=method,
         n=n,
         seeds=tuple(int(s) for s in seeds),
+        dynamics=dynamics,
+        judge=judge,
         metrics=metrics,
         target_ne_m=target,
         final_ne_m=q,

@@ -16,7 +16,8 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from bridge.guidance import MissionConfig
-from sitl.batch import BatchResult, parse_counts, parse_seeds, simulate
+from mock_autopilot.dynamics import PRESETS
+from sitl.batch import JUDGES, BatchResult, parse_counts, parse_seeds, simulate
 
 
 def add_batch_arguments(p: argparse.ArgumentParser, duration_s: float) -> None:
@@ -43,6 +44,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--collision-radius", type=float, default=5.0, help="collision radius delta_1, m (5)"
     )
     p.add_argument("--max-speed", type=float, default=5.0, help="speed limit v_max, m/s (5)")
+    p.add_argument(
+        "--dynamics",
+        choices=list(PRESETS),
+        default="integrator",
+        help="vehicle model, as mock-autopilot --dynamics: integrator (default, q' = u), "
+        "px4-sih or arducopter-sitl (fitted to the real firmware)",
+    )
+    p.add_argument(
+        "--judge",
+        choices=list(JUDGES),
+        default="reported",
+        help="positions the metrics are computed from: reported (default; what the guidance "
+        "sees and what nf-sitl fly judges real firmware by) or truth; they differ only "
+        "with a model's position noise",
+    )
 
 
 def summary_row(res: BatchResult) -> dict[str, Any]:
@@ -52,6 +68,8 @@ def summary_row(res: BatchResult) -> dict[str, Any]:
     conv = [m.t_conv_s for m in ms if m.t_conv_s is not None]
     return {
         "method": res.method,
+        "dynamics": res.dynamics,
+        "judged_on": res.judge,
         "n": res.n,
         "runs": len(ms),
         "success": sum(m.success for m in ms),
@@ -71,6 +89,7 @@ def render_table(rows: list[dict[str, Any]], console: Console) -> None:
     table = Table(title="nf-sitl sweep")
     for col in (
         "method",
+        "dynamics",
         "N",
         "success",
         "eta_D med",
@@ -85,6 +104,7 @@ def render_table(rows: list[dict[str, Any]], console: Console) -> None:
     for r in rows:
         table.add_row(
             r["method"],
+            r["dynamics"],
             str(r["n"]),
             f"{r['success']}/{r['runs']}",
             f"{r['eta_d_median']:.4f}",
@@ -137,7 +157,10 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                     if bar is not None:
                         bar.update(task, completed=k / steps)
 
-                res = simulate(method, n, seeds, cfg, args.duration, args.dt, progress=tick)
+                res = simulate(
+                    method, n, seeds, cfg, args.duration, args.dt, progress=tick,
+                    dynamics=args.dynamics, judge=args.judge,
+                )  # fmt: skip
                 if args.json:
                     for rec in res.records():
                         out.write(json.dumps(rec) + "\n")

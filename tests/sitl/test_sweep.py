@@ -11,11 +11,14 @@ import pytest
 
 from bridge.guidance import MissionConfig, nf_step
 from bridge.guidance.metrics import trajectory_metrics
+from mock_autopilot.dynamics import PRESETS, Wander, XYState, advance_xy
 from sitl.batch import seeded_start, simulate
 
 CFG = MissionConfig()
 FIELDS = {
     "method",
+    "dynamics",
+    "judged_on",
     "n",
     "seed",
     "eta_d",
@@ -95,3 +98,54 @@ def test_sweep_bad_input_is_one_clear_line(args: list[str], needle: str) -> None
     p = run_cli("sweep", "--duration", "1", *args)
     assert p.returncode == 2
     assert needle in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_batch_flies_the_mock_models_and_judges_reported_or_true_positions() -> None:
+    seeds = [0, 1]
+    ideal = simulate("nf", 3, seeds, CFG, duration_s=40.0, record_every=1)
+    ardu = simulate("nf", 3, seeds, CFG, duration_s=40.0, record_every=1,
+                    dynamics="arducopter-sitl")  # fmt: skip
+    assert ideal.records()[0]["dynamics"] == "integrator"
+    assert ardu.records()[0]["dynamics"] == "arducopter-sitl"
+    assert ideal.trajectories is not None and ardu.trajectories is not None
+    # The first step: the vehicles start at rest and accelerate at 2.85 m/s^2 at most,
+    # where the integrator moves off at the commanded 5 m/s at once.
+    step_ideal = np.linalg.norm(ideal.trajectories[:, 1] - ideal.trajectories[:, 0], axis=-1)
+    step_ardu = np.linalg.norm(ardu.trajectories[:, 1] - ardu.trajectories[:, 0], axis=-1)
+    assert step_ideal.max() == pytest.approx(5.0 * 0.05)
+    assert step_ardu.max() <= 0.5 * PRESETS["arducopter-sitl"].accel_max_m_s2 * 0.05**2 + 1e-12
+    # Exactly the model's closed form, step by step, under the same law.
+    q = seeded_start(0, 3, CFG)
+    xy = XYState.at_rest((3,))
+    for _ in range(20):
+        u = np.stack([nf_step(q[i], np.delete(q, i, 0), np.zeros(2), CFG).vel_ne_m_s
+                      for i in range(3)])  # fmt: skip
+        xy, disp = advance_xy(PRESETS["arducopter-sitl"], xy, u, 0.05)
+        q = q + disp
+    np.testing.assert_allclose(ardu.trajectories[0, 20], q, atol=1e-9)
+    # Without position noise what is reported is the truth; with PX4's wander it is not.
+    truth = simulate("nf", 3, seeds, CFG, duration_s=40.0, dynamics="arducopter-sitl",
+                     judge="truth")  # fmt: skip
+    assert truth.metrics == ardu.metrics
+    px4 = simulate("nf", 3, seeds, CFG, duration_s=40.0, dynamics="px4-sih")
+    px4_true = simulate("nf", 3, seeds, CFG, duration_s=40.0, dynamics="px4-sih", judge="truth")
+    np.testing.assert_array_equal(px4.final_ne_m, px4_true.final_ne_m)
+    assert px4.metrics[0].radial_error != px4_true.metrics[0].radial_error
+    assert px4.records()[0]["judged_on"] == "reported"
+
+
+def test_batch_wander_is_the_mock_instance_wander() -> None:
+    w = Wander(PRESETS["px4-sih"], [7], 2)
+    from mock_autopilot.dynamics import wander_ne
+
+    np.testing.assert_allclose(w.at(3.0)[0, 1], wander_ne(PRESETS["px4-sih"], 7, 1, 3.0))
+
+
+def test_sweep_dynamics_flag() -> None:
+    p = run_cli("sweep", "--vehicles", "2", "--seeds", "0:2", "--duration", "30",
+                "--dynamics", "px4-sih", "--json")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    recs = [json.loads(line) for line in p.stdout.splitlines()]
+    assert [r["dynamics"] for r in recs] == ["px4-sih", "px4-sih"]
+    bad = run_cli("sweep", "--duration", "1", "--dynamics", "px5")
+    assert bad.returncode == 2 and "--dynamics" in bad.stderr
