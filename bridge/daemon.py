@@ -4,12 +4,14 @@ This is the I/O shell around the pure parts: :mod:`bridge.offboard` (start-up),
 :mod:`bridge.safety` (failsafes), :mod:`bridge.peers` (neighbour table) and
 :mod:`bridge.guidance` (the navigation function). Only this module reads clocks.
 
-Clock: ``now_s`` = monotonic wall seconds x ``time_scale`` since start, i.e. simulation
-seconds when ``time_scale`` equals the simulator's speed factor. Every timeout and rate of
-the configuration is in that clock. The guidance itself is paced by the autopilot: each new
-own GLOBAL_POSITION_INT triggers one step and one setpoint, so the loop keeps pace at any
-speed; the re-send timer only fills gaps (``resend_rate_hz`` in that clock), which keeps
-the autopilot's offboard watchdog (counted in simulation time) fed.
+Clock: ``now_s`` = simulation seconds at the rate the autopilot's own clock is measured to
+run (:class:`bridge.clock.RateClock`; ``time_scale``, the requested speed factor, until it
+is measured), so a simulator that does not reach its speed factor does not make timeouts
+fire early. Every timeout and rate of the configuration is in that clock. The guidance
+itself is paced by the autopilot: each new own GLOBAL_POSITION_INT triggers one step and
+one setpoint, so the loop keeps pace at any speed; the re-send timer only fills gaps
+(``resend_rate_hz`` in that clock), which keeps the autopilot's offboard watchdog
+(counted in simulation time) fed.
 Flight-log time is the autopilot's ``time_boot_ms`` (extrapolated between messages by
 :class:`bridge.boottime.BootClock`, which never steps back), so logs of vehicles of one
 simulator share a time line.
@@ -31,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.boottime import BootClock
+from bridge.clock import MonotonicRateClock
 from bridge.config import BridgeConfig
 from bridge.drift import DriftEstimator
 from bridge.errors import BridgeError, ConfigError
@@ -86,17 +89,6 @@ class Outcome(enum.Enum):
     GEOFENCE = "geofence"
 
 
-class ScaledClock:
-    """Monotonic seconds since creation, times ``scale``."""
-
-    def __init__(self, scale: float = 1.0) -> None:
-        self.scale = scale
-        self._t0 = time.monotonic()
-
-    def __call__(self) -> float:
-        return (time.monotonic() - self._t0) * self.scale
-
-
 class _Adapter(logging.LoggerAdapter):  # type: ignore[type-arg,unused-ignore]
     def process(self, msg: Any, kwargs: Any) -> tuple[Any, Any]:
         return f"[{self.extra['vehicle'] if self.extra else '?'}] {msg}", kwargs
@@ -107,7 +99,12 @@ class Daemon:
 
     def __init__(self, cfg: BridgeConfig, clock: Callable[[], float] | None = None) -> None:
         self.cfg = cfg
-        self.now: Callable[[], float] = clock or ScaledClock(cfg.time_scale)
+        # The autopilot-paced clock unless a test passes its own.
+        self._rate_clock: MonotonicRateClock | None = None
+        if clock is None:
+            self._rate_clock = MonotonicRateClock(cfg.time_scale)
+            clock = self._rate_clock
+        self.now: Callable[[], float] = clock
         self._extra: dict[str, Any] = {"vehicle": cfg.log_name}
         self.log = _Adapter(log, self._extra)
         self.spec = parse_url(cfg.connect)
@@ -191,8 +188,14 @@ class Daemon:
         t = self.boot_clock.time_s(self.now())
         return 0.0 if t is None else t
 
+    def time_rate(self) -> float:
+        """Simulation seconds per wall second (to turn simulated waits into wall ones)."""
+        return self._rate_clock.rate if self._rate_clock is not None else self.cfg.time_scale
+
     def _stamp(self, msg: Any) -> None:
         tb = getattr(msg, "time_boot_ms", None)
+        if tb is not None and self._rate_clock is not None:
+            self._rate_clock.observe(int(tb) / 1000.0)
         if tb is not None and self.boot_clock.observe(int(tb), self.now()):
             self.event("warning", "autopilot clock went back (rebooted?): log time restarts")
 
@@ -547,7 +550,7 @@ class Daemon:
             wait_s = tick_s
             if self.commanding:
                 wait_s = min(wait_s, self.last_sent_at_s + resend_s - self.now())
-            wait_wall_s = max(wait_s, 0.0005) / self.cfg.time_scale
+            wait_wall_s = max(wait_s, 0.0005) / self.time_rate()
             slept_from = time.monotonic()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), wait_wall_s)
@@ -560,8 +563,8 @@ class Daemon:
                 return
 
     async def _peer_loop(self) -> None:
-        period_wall = 1.0 / (self.cfg.peer_rate_hz * self.cfg.time_scale)
         while True:
+            period_wall = 1.0 / (self.cfg.peer_rate_hz * self.time_rate())
             now = self.now()
             if (
                 self.gpi is not None
@@ -580,7 +583,7 @@ class Daemon:
         assert self.sender is not None
         self.log.info("command %s", label)
         result = await self.sender.send_command(
-            command, params, label=label, ack_timeout_s=0.5 / self.cfg.time_scale
+            command, params, label=label, ack_timeout_s=0.5 / self.time_rate()
         )
         self.machine.on_result(label, result, self.now())
         self._wake.set()

@@ -13,11 +13,11 @@ import argparse
 import asyncio
 import contextlib
 import json
-import random
 import signal
 import socket
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -37,19 +37,35 @@ from bridge.flightlog.plot import plot_analysis
 from bridge.flightlog.reader import read_log
 from bridge.flightlog.writer import FlightLogWriter
 from bridge.frames import MissionFrame
-from bridge.mavlink.codec import MavlinkCodec
-from bridge.teamview import TRACKED_MSGIDS, FlightTracker, Status
-from sitl.plan import PEER_PORT_OFFSET, FlightPlan, Ports, plan_flight
-from sitl.scenario import Scenario, load_scenario
+from bridge.teamview import FlightTracker, Status
+from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
+from sitl.gcs import GcsProtocol, tcp_feed
+from sitl.plan import FlightPlan, Ports, plan_flight
+from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
+from sitl.scenario import SIMULATORS, Scenario, load_scenario
 from sitl.supervisor import Supervisor, stderr_echo
-
-# The harness's own MAVLink identity on the GCS link (a ground station's usual id).
-GCS_SYSID = 255
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="scenario TOML (schema in docs/sitl.md); default built-in")
     p.add_argument("--vehicles", type=int, help="team size (overrides the scenario)")
+    p.add_argument(
+        "--sim",
+        choices=SIMULATORS,
+        help="the autopilots: the bundled mock (default), or one real PX4 SIH / ArduCopter "
+        "SITL instance per vehicle (scenario [sim] simulator; docs/sitl.md)",
+    )
+    p.add_argument(
+        "--px4-sitl",
+        metavar="DIR",
+        help="PX4 SITL build, a folder with bin/px4 and etc/ (default: env NF_PX4_SITL)",
+    )
+    p.add_argument(
+        "--ardupilot-sitl",
+        metavar="DIR",
+        help="ArduCopter SITL build, a folder with run_instance.sh (default: env "
+        "NF_ARDUPILOT_SITL)",
+    )
     p.add_argument("--personality", choices=("px4", "ardupilot"), help="mock autopilot kind")
     p.add_argument("--speed", type=float, help="simulation speed factor (overrides)")
     p.add_argument("--duration", type=float, help="give up after this many simulated seconds")
@@ -64,39 +80,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "GUID_TIMEOUT, bridge link/peer/position timeouts) instead of scaling them by "
         "--speed; see docs/sitl.md",
     )
-
-
-def port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def find_ports(n: int, gcs_port: int, rng: random.Random | None = None) -> Ports:
-    """A base port whose offboard, mock-side and peer ranges are all free on loopback."""
-    rng = rng or random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - PEER_PORT_OFFSET - n, 100)
-        wanted = [*range(base, base + n), *range(base + 40, base + 40 + n)]
-        wanted += list(range(base + PEER_PORT_OFFSET, base + PEER_PORT_OFFSET + n))
-        if all(port_free(p) for p in wanted):
-            return Ports(base=base, gcs=gcs_port, peer_base=base + PEER_PORT_OFFSET)
-    raise BridgeError("no free block of UDP ports found on 127.0.0.1")
-
-
-class GcsProtocol(asyncio.DatagramProtocol):
-    """The harness's GCS link: decodes what the mock streams, feeds the tracker."""
-
-    def __init__(self, tracker: FlightTracker) -> None:
-        self.tracker = tracker
-        self.codec = MavlinkCodec(GCS_SYSID, 190)
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        for msg in self.codec.parse_buffer(data, wanted=TRACKED_MSGIDS):
-            self.tracker.on_message(msg)  # simulation time from time_boot_ms
 
 
 def _fmt(v: float | None, spec: str) -> str:
@@ -186,20 +169,28 @@ async def fly(
     verbose: bool,
     show: TextIO,
     journal: FlightLogWriter,
+    judges: Sequence[str] = (),
 ) -> FlightOutcome:
+    """Run the plan's processes and judge the flight; ``judges``: TCP GCS links (ArduPilot
+    SERIAL1) to read besides the UDP GCS socket."""
     loop = asyncio.get_running_loop()
     stop_requested = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop_requested.set)
     transport, _ = await loop.create_datagram_endpoint(lambda: GcsProtocol(tracker), sock=gcs_sock)
     sup = Supervisor(run_dir, stderr_echo(verbose))
+    feeds = [
+        asyncio.create_task(tcp_feed(*_host_port(url), tracker), name=f"judge {url}")
+        for url in judges
+    ]
     try:
-        await sup.start(plan.mock)
+        for spec in plan.autopilots:
+            await sup.start(spec)
         for spec in plan.bridges:
             await sup.start(spec)
-        journal.event(
-            0.0, "info", None, f"harness: started the mock and {len(plan.bridges)} bridges"
-        )
+        what = "the mock" if scenario.sim.simulator == "mock" else f"{len(plan.autopilots)} "
+        what += "" if scenario.sim.simulator == "mock" else f"{scenario.sim.simulator} SITL"
+        journal.event(0.0, "info", None, f"harness: started {what} and {len(plan.bridges)} bridges")
         outcome = await _watch(
             sup, tracker, scenario, show, show.isatty() and not verbose, stop_requested
         )
@@ -210,9 +201,12 @@ async def fly(
             f"harness: {outcome.reason} at {outcome.sim_time_s:.1f} s; stopping",
         )
     finally:
-        # Bridges first (they run their end action), then the autopilot.
+        # Bridges first (they run their end action), then the autopilots.
         await sup.stop([b.name for b in plan.bridges], grace_s=5.0)
-        await sup.stop([plan.mock.name], grace_s=3.0)
+        await sup.stop([a.name for a in plan.autopilots], grace_s=3.0)
+        for feed in feeds:
+            feed.cancel()
+        await asyncio.gather(*feeds, return_exceptions=True)
         transport.close()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
@@ -226,6 +220,7 @@ def flight_mission(scenario: Scenario) -> dict[str, Any]:
     return {
         "scenario": scenario.name,
         "n": scenario.n,
+        "sim": scenario.sim.simulator,
         "personality": scenario.sim.personality,
         "speed": scenario.sim.speed,
         "radius_m": cfg.radius_m,
@@ -255,6 +250,7 @@ def summarize_flight(
     summary: dict[str, Any] = {
         "scenario": scenario.name,
         "n": scenario.n,
+        "sim": scenario.sim.simulator,
         "personality": scenario.sim.personality,
         "speed": scenario.sim.speed,
         **metrics,
@@ -267,6 +263,10 @@ def summarize_flight(
         "plot": str(png_path),
         "sim_time_s": round(outcome.sim_time_s, 3),
         "wall_time_s": round(outcome.wall_time_s, 3),
+        # What the autopilots achieved: real firmware does not always reach --speed.
+        "achieved_speed": round(outcome.sim_time_s / outcome.wall_time_s, 3)
+        if outcome.wall_time_s > 0
+        else None,
     }
     return summary
 
@@ -278,7 +278,8 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
 
     lines = [
         f"{'SUCCESS' if summary['success'] else 'FAILED'} ({summary['reason']}): "
-        f"{summary['n']} vehicles, {summary['personality']}, speed {summary['speed']:g}",
+        f"{summary['n']} vehicles, {_autopilot_name(summary)}, speed {summary['speed']:g}"
+        f" (achieved {f('achieved_speed', '.2f')})",
         f"  eta_D {f('eta_d', '.5f')}   info ratio {f('info_ratio', '.5f')}",
         f"  radial error {100 * summary['radial_error']:.3f} %   "
         f"spacing error {f('spacing_error_deg', '.3f')} deg",
@@ -304,12 +305,45 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
     print("\n".join(lines), file=out)
 
 
+def _autopilot_name(summary: dict[str, Any]) -> str:
+    sim = summary.get("sim", "mock")
+    return f"mock {summary['personality']}" if sim == "mock" else f"{sim} SITL"
+
+
+def _host_port(url: str) -> tuple[str, int]:
+    host, _, port = url.partition(":")[2].rpartition(":")
+    return host, int(port)
+
+
+def plan_autopilots(
+    scenario: Scenario, args: argparse.Namespace, run_dir: Path, gcs_port: int
+) -> tuple[Ports, tuple[FirmwareVehicle, ...]]:
+    """Free ports and, for real firmware, one planned SITL instance per vehicle."""
+    sim = scenario.sim
+    if sim.simulator == "mock":
+        return find_ports(scenario.n, gcs_port), ()
+    build = locate(sim.simulator, getattr(args, f"{sim.simulator}_sitl", None))
+    instances = find_instances(sim.simulator, scenario.n)
+    if sim.simulator == "px4":
+        ports = find_ports(scenario.n, gcs_port, autopilot_ports=px4_ports)
+        rc_dir = prepare_px4(build, run_dir)
+        firmware = plan_px4(
+            build, run_dir, rc_dir, instances, px4_offboard_ports(ports.base, scenario.n),
+            gcs_port, sim.home, sim.spacing_m, sim.speed,
+        )  # fmt: skip
+    else:
+        ports = find_ports(scenario.n, gcs_port, autopilot_ports=lambda base, n: [])
+        firmware = plan_ardupilot(build, run_dir, instances, sim.home, sim.spacing_m, sim.speed)
+    return ports, firmware
+
+
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     scenario = load_scenario(args.scenario).with_overrides(
         vehicles=args.vehicles,
         speed=args.speed,
         duration_s=args.duration,
         personality=args.personality,
+        simulator=getattr(args, "sim", None),
     )
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     log_path = Path(args.out) if args.out else Path("logs") / f"{scenario.name}-{stamp}.mcap"
@@ -322,9 +356,13 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         gcs_sock.bind(("127.0.0.1", 0))
-        ports = find_ports(scenario.n, gcs_sock.getsockname()[1])
-        plan = plan_flight(scenario, ports, run_dir.resolve(), start_unix_ns, args.strict_timeouts)
         run_dir.mkdir(parents=True, exist_ok=True)
+        ports, firmware = plan_autopilots(
+            scenario, args, run_dir.resolve(), gcs_sock.getsockname()[1]
+        )
+        plan = plan_flight(
+            scenario, ports, run_dir.resolve(), start_unix_ns, args.strict_timeouts, firmware
+        )
         plan.scenario_path.write_text(plan.scenario_toml)
         # The bridges' own reader validates the mission tables: fail here, with the key
         # named, rather than in N processes after the mock has started.
@@ -356,8 +394,9 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         with FlightLogWriter(
             journal_path, mission=flight_mission(scenario), start_unix_ns=start_unix_ns
         ) as journal:
+            judges = [fw.judge for fw in firmware if fw.judge is not None]
             outcome = asyncio.run(
-                fly(scenario, plan, gcs_sock, tracker, run_dir, args.verbose, show, journal)
+                fly(scenario, plan, gcs_sock, tracker, run_dir, args.verbose, show, journal, judges)
             )
     finally:
         gcs_sock.close()
@@ -383,6 +422,7 @@ def demo(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         scenario=None,
         vehicles=None,
         personality=None,
+        sim=None,
         speed=args.speed,
         duration=None,
         out=None,

@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import shlex
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import tomli_w
 
 from sitl.scenario import Scenario
+
+if TYPE_CHECKING:
+    from sitl.firmware import FirmwareVehicle
 
 # Peer exchange ports sit this far above the vehicles' offboard ports.
 PEER_PORT_OFFSET = 1000
@@ -39,25 +43,40 @@ class ProcessSpec:
     name: str
     argv: tuple[str, ...]
     env: dict[str, str] = field(default_factory=dict)
+    cwd: Path | None = None  # created before the start when given
 
     def shell(self) -> str:
         """The command line a user can paste into a terminal."""
         env = " ".join(f"{k}={shlex.quote(v)}" for k, v in sorted(self.env.items()))
         cmd = shlex.join(self.argv)
-        return f"{env} {cmd}" if env else cmd
+        line = f"{env} {cmd}" if env else cmd
+        if self.cwd is None:
+            return line
+        cwd = shlex.quote(str(self.cwd))
+        return f"mkdir -p {cwd} && cd {cwd} && {line}"
 
 
 @dataclass(frozen=True)
 class FlightPlan:
-    mock: ProcessSpec
+    """The processes of one flight: the autopilots (one mock for the whole team, or one
+    firmware instance per vehicle), then one bridge per vehicle."""
+
+    autopilots: tuple[ProcessSpec, ...]
     bridges: tuple[ProcessSpec, ...]
     scenario_toml: str
     scenario_path: Path
     vehicle_logs: tuple[Path, ...]
 
     @property
+    def mock(self) -> ProcessSpec:
+        """The mock autopilot of a mock flight."""
+        if len(self.autopilots) != 1 or self.autopilots[0].name != "mock":
+            raise ValueError("not a mock flight")
+        return self.autopilots[0]
+
+    @property
     def processes(self) -> tuple[ProcessSpec, ...]:
-        return (self.mock, *self.bridges)
+        return (*self.autopilots, *self.bridges)
 
 
 # Watchdogs whose simulated value the harness scales with the speed factor F (unless
@@ -92,11 +111,17 @@ def _script(name: str) -> str:
     return str(candidate) if candidate.exists() else name
 
 
-def bridge_scenario(scenario: Scenario, ports: Ports, run_dir: Path) -> dict[str, Any]:
-    """The resolved scenario the bridges read: the mission tables plus [[vehicles]]."""
+def bridge_scenario(
+    scenario: Scenario, ports: Ports, run_dir: Path, connects: Sequence[str] | None = None
+) -> dict[str, Any]:
+    """The resolved scenario the bridges read: the mission tables plus [[vehicles]].
+
+    ``connects``: each bridge's autopilot URL (default: the mock's ports)."""
+    if connects is None:
+        connects = [f"udpin:127.0.0.1:{ports.base + i}" for i in range(scenario.n)]
     vehicles = [
         {
-            "connect": f"udpin:127.0.0.1:{ports.base + i}",
+            "connect": connects[i],
             "peer_listen": f"127.0.0.1:{ports.peer_base + i}",
             "log": str(run_dir / f"vehicle-{i}.mcap"),
         }
@@ -117,11 +142,15 @@ def plan_flight(
     run_dir: Path,
     start_unix_ns: int,
     strict_timeouts: bool = False,
+    firmware: Sequence[FirmwareVehicle] = (),
 ) -> FlightPlan:
-    """Process specs for one mock autopilot and one nf-bridge per vehicle.
+    """Process specs for the autopilots and one nf-bridge per vehicle.
 
+    The autopilots are one mock for the team, or ``firmware`` (one real SITL instance
+    per vehicle, planned by ``sitl.firmware``), whose URLs the bridges connect to.
     Above real time the watchdogs are scaled (``watchdog_args``) unless
-    ``strict_timeouts``; the scenario's own ``extra_args`` come last and win.
+    ``strict_timeouts`` (a real PX4 scales its own, from PX4_SIM_SPEED_FACTOR); the
+    scenario's own ``extra_args`` (mock only) come last and win.
     """
     sim = scenario.sim
     mock_wd, bridge_wd = ((), ()) if strict_timeouts else watchdog_args(sim.personality, sim.speed)
@@ -141,8 +170,14 @@ def plan_flight(
         *mock_wd,
         *sim.extra_args,
     )  # fmt: skip
+    if firmware:
+        autopilots = tuple(fw.spec for fw in firmware)
+        connects: list[str] | None = [fw.connect for fw in firmware]
+    else:
+        autopilots = (ProcessSpec(name="mock", argv=mock_argv),)
+        connects = None
     scenario_path = run_dir / "scenario.toml"
-    doc = bridge_scenario(scenario, ports, run_dir)
+    doc = bridge_scenario(scenario, ports, run_dir, connects)
     bridges = tuple(
         ProcessSpec(
             name=f"bridge{i}",
@@ -156,7 +191,7 @@ def plan_flight(
         for i in range(scenario.n)
     )
     return FlightPlan(
-        mock=ProcessSpec(name="mock", argv=mock_argv),
+        autopilots=autopilots,
         bridges=bridges,
         scenario_toml=tomli_w.dumps(doc),
         scenario_path=scenario_path,

@@ -20,7 +20,8 @@ Schema (every table and key optional; defaults = the built-in default scenario):
     [peers]                               # optional: rate_hz, timeout_s, obstacle_memory_s
     [bridge]                              # optional BridgeConfig fields (e.g. resend_rate_hz)
 
-    [sim]                                 # the mock autopilot
+    [sim]                                 # the autopilots
+    simulator = "mock"                    # mock | px4 | ardupilot (real SITL, docs/sitl.md)
     vehicles = 5
     personality = "px4"                   # px4 | ardupilot
     speed = 1.0                           # simulation speed factor
@@ -29,6 +30,7 @@ Schema (every table and key optional; defaults = the built-in default scenario):
     tau_s = 0.0                           # velocity response time constant (0 = integrator)
     seed = 0
     extra_args = []                       # more mock-autopilot flags, verbatim
+    # (personality, tau_s, seed and extra_args describe the mock: real firmware ignores them)
 
     [harness]
     duration_s = 600.0                    # simulated seconds before giving up
@@ -64,12 +66,19 @@ _MISSION = {
     "end_action",
     "geofence_radius_m",
 }
-_SIM = {"vehicles", "personality", "speed", "home", "spacing_m", "tau_s", "seed", "extra_args"}
+_SIM = {
+    *("simulator", "vehicles", "personality", "speed", "home"),
+    *("spacing_m", "tau_s", "seed", "extra_args"),
+}
 _HARNESS = {"duration_s", "settle_s"}
+
+
+SIMULATORS = ("mock", "px4", "ardupilot")
 
 
 @dataclass(frozen=True)
 class SimSpec:
+    simulator: str = "mock"
     vehicles: int = 5
     personality: str = "px4"
     speed: float = 1.0
@@ -120,14 +129,19 @@ class Scenario:
         speed: float | None = None,
         duration_s: float | None = None,
         personality: str | None = None,
+        simulator: str | None = None,
     ) -> Scenario:
         sim = self.sim
+        if simulator is not None:
+            sim = replace(sim, simulator=simulator)
         if vehicles is not None:
             sim = replace(sim, vehicles=vehicles)
         if speed is not None:
             sim = replace(sim, speed=speed)
         if personality is not None:
             sim = replace(sim, personality=personality)
+        if sim.simulator != "mock":
+            sim = replace(sim, personality=sim.simulator)  # the firmware is its own kind
         out = replace(self, sim=sim)
         if duration_s is not None:
             out = replace(out, duration_s=duration_s)
@@ -138,6 +152,8 @@ class Scenario:
         s = self.sim
         if isinstance(s.vehicles, bool) or not isinstance(s.vehicles, int) or s.vehicles < 1:
             raise ConfigError("sim.vehicles", s.vehicles, "must be a whole number >= 1")
+        if s.simulator not in SIMULATORS:
+            raise ConfigError("sim.simulator", s.simulator, f"must be {' | '.join(SIMULATORS)}")
         if s.personality not in ("px4", "ardupilot"):
             raise ConfigError("sim.personality", s.personality, "must be px4 or ardupilot")
         _positive("sim.speed", s.speed)
@@ -213,6 +229,8 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         sim_kw["extra_args"] = tuple(str(v) for v in sim_kw["extra_args"])
     if "speed" in sim_kw:
         sim_kw["speed"] = float(sim_kw["speed"])
+    if sim_kw.get("simulator") in ("px4", "ardupilot"):
+        sim_kw["personality"] = sim_kw["simulator"]
     scenario = Scenario(
         name=str(data.get("name", source if source != "<scenario>" else "scenario")),
         mission=mission,

@@ -55,9 +55,12 @@ class Supervisor:
     async def start(self, spec: ProcessSpec) -> Running:
         env = {**os.environ, **spec.env, "PYTHONUNBUFFERED": "1"}
         out_path = self.run_dir / f"{spec.name}.log"
+        if spec.cwd is not None:
+            spec.cwd.mkdir(parents=True, exist_ok=True)
         try:
             proc = await asyncio.create_subprocess_exec(
                 *spec.argv,
+                cwd=spec.cwd,
                 stdin=asyncio.subprocess.DEVNULL,
                 stdout=asyncio.subprocess.PIPE,
                 stderr=asyncio.subprocess.STDOUT,
