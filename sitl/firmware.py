@@ -67,8 +67,8 @@ def locate(sim: str, given: str | None, env: Mapping[str, str] | None = None) ->
     raw = given or env.get(var)
     if not raw:
         raise ConfigError(
-            flag, None, f"no {sim} SITL build given", f"pass {flag} DIR or set {var}; "
-            + BUILD_HELP[sim],
+            f"{flag} / {var}", "not set", f"no {sim} SITL build given",
+            f"pass {flag} DIR or set {var}; " + BUILD_HELP[sim],
         )  # fmt: skip
     root = Path(raw).expanduser().resolve()
     wanted = ("bin/px4", "etc") if sim == "px4" else ("run_instance.sh",)
@@ -114,6 +114,15 @@ mavlink stream -r 10 -s GLOBAL_POSITION_INT -u $NF_GCS_LOCAL_PORT
 # Onboard (offboard API) link to the bridge.
 mavlink start -x -u $NF_OFFBOARD_LOCAL_PORT -o $NF_OFFBOARD_REMOTE_PORT -r 4000000 -f -m onboard
 """
+
+
+# The link-loss timeouts PX4's rcS multiplies by PX4_SIM_SPEED_FACTOR (their defaults).
+PX4_SCALED_TIMEOUTS = {
+    "COM_DL_LOSS_T": 10.0,
+    "COM_RC_LOSS_T": 1.0,
+    "COM_OF_LOSS_T": 1.0,
+    "COM_OBC_LOSS_T": 5.0,
+}
 
 
 def prepare_px4(build: Path, run_dir: Path) -> Path:
@@ -178,6 +187,10 @@ def plan_px4(
         }
         if speed != 1.0:
             env["PX4_SIM_SPEED_FACTOR"] = f"{speed:g}"
+            # rcS scales these with `bc`; set them too, so that a machine without bc
+            # (rcS then fails to set them) gets the same values.
+            for name, seconds in PX4_SCALED_TIMEOUTS.items():
+                env[f"PX4_PARAM_{name}"] = f"{seconds * speed:g}"
         for name, value in (params or {}).items():
             env[f"PX4_PARAM_{name}"] = value
         argv = (str(bin_dir / "px4"), "-i", str(inst), "-d", "-w", str(work), str(build / "etc"))

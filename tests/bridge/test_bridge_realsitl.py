@@ -1,0 +1,117 @@
+"""The bridge against real firmware: PX4 v1.16 SIH and ArduCopter 4.7 SITL.
+
+One team of three per firmware, each vehicle under its own nf-bridge; once all three fly
+under the bridges' control, three things happen to three vehicles at once:
+
+- vehicle 0: its bridge is SIGKILLed. PX4 must leave OFFBOARD after COM_OF_LOSS_T for
+  its failsafe: with v1.16's defaults (COM_OBL_RC_ACT 0, "position mode") and no RC,
+  HEARTBEAT shows POSCTL and the vehicle descends and lands (measured here; not the
+  hold one might expect). ArduPilot stays in GUIDED and stops after GUID_TIMEOUT (3 s).
+- vehicle 1: a second link (a pilot's ground station) switches it to the hold mode. The
+  bridge must see the takeover, stop commanding and never switch back.
+- vehicle 2: its bridge gets SIGTERM and flies its end action (land); the HEARTBEAT
+  must show the landing mode, the bridge exit 0 and the vehicle land.
+
+Skipped, with the reason, when NF_PX4_SITL / NF_ARDUPILOT_SITL is not set.
+"""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from bridge_fleet import wait_for
+from sitl_team import SitlTeam
+
+from bridge.mavlink.autopilots import AUTOPILOTS
+
+pytestmark = [pytest.mark.realsitl, pytest.mark.slow]
+
+MAV_CMD_DO_SET_MODE = 176
+# Speed factors: PX4 SIH at 4x costs about a quarter core per instance here; ArduPilot
+# SITL is cheaper and its 40 s EKF start is what the factor saves.
+SPEED = {"px4": 4.0, "ardupilot": 8.0}
+# PX4's start-up script multiplies COM_OF_LOSS_T (1 s) by PX4_SIM_SPEED_FACTOR.
+PX4_OF_LOSS_T_S = 1.0 * SPEED["px4"]
+PX4_OFFBOARD_LOSS_MODE = "POSCTL"
+GUID_TIMEOUT_S = 3.0
+
+
+@pytest.fixture(params=["px4", "ardupilot"])
+def team(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[SitlTeam]:
+    t = SitlTeam(request.param, 3, tmp_path, speed=SPEED[request.param])
+    try:
+        yield t
+    finally:
+        t.close()
+
+
+def _flying(team: SitlTeam, i: int) -> bool:
+    s = team.latest(i)
+    ap = AUTOPILOTS[team.sim]
+    return (
+        s is not None
+        and s.rel_alt_m > 0.8 * team.mission.altitude_m
+        and team.mode(i) == ap.offboard_mode
+    )
+
+
+def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
+    ap = AUTOPILOTS[team.sim]
+    team.start_firmware()
+    team.start_watcher()
+    for i in range(3):
+        team.start_bridge(i, *(("--end-action", "land") if i == 2 else ()))
+    wait_for(lambda: all(_flying(team, i) for i in range(3)), 150, "three vehicles under control")
+    # Kill vehicle 0's bridge while the guidance has it flying, so that "it stops" means
+    # something.
+    killed_at = wait_for(
+        lambda: (s := team.latest(0)) is not None and s.speed_m_s > 2.0 and s, 60, "v0 at 2 m/s"
+    )
+    team.signal("bridge0", signal.SIGKILL)
+    team.send_command(1, MAV_CMD_DO_SET_MODE, *ap.set_mode_params(ap.hold_mode))
+    team.signal("bridge2", signal.SIGTERM)
+
+    # Vehicle 2: the end action, confirmed in HEARTBEAT, and a clean exit.
+    assert team.procs["bridge2"].wait(15) == 0, team.log("bridge2")
+    assert f"end action: HEARTBEAT shows {ap.land_mode}" in team.log("bridge2")
+
+    # Vehicle 1: the bridge saw the takeover and does not fight it.
+    wait_for(lambda: "-> taken_over" in team.log("bridge1"), 20, "bridge1 to see the takeover")
+    t1 = team.latest(1)
+    assert t1 is not None
+    wait_for(lambda: (s := team.latest(1)) is not None and s.t_s > t1.t_s + 5.0, 30, "5 s more")
+    assert team.mode(1) == ap.hold_mode, "the bridge must not take the vehicle back"
+    assert team.procs["bridge1"].poll() is None, "a taken-over bridge keeps running, idle"
+
+    # Vehicle 0: the firmware's own offboard-loss behaviour.
+    if team.sim == "px4":
+        wait_for(lambda: team.mode(0) != ap.offboard_mode, 30, "PX4 to leave OFFBOARD")
+        left = team.latest(0)
+        assert left is not None
+        delay_s = left.t_s - killed_at.t_s
+        assert team.mode(0) == PX4_OFFBOARD_LOSS_MODE
+        # Not before COM_OF_LOSS_T; within it plus a heartbeat period and the stream gap.
+        assert PX4_OF_LOSS_T_S <= delay_s <= PX4_OF_LOSS_T_S + 3.0, delay_s
+        wait_for(lambda: (s := team.latest(0)) is not None and s.t_s > left.t_s + 4.0, 20, "4 s")
+        descent = left.rel_alt_m - team.samples_after(0, left.t_s + 4.0)[0].rel_alt_m
+        assert descent > 1.0, f"the failsafe descends ({descent:.2f} m in 4 s)"
+    else:
+        # It keeps the last velocity until GUID_TIMEOUT, then brakes to a stop.
+        t_stop = killed_at.t_s + GUID_TIMEOUT_S + 4.0
+        wait_for(lambda: (s := team.latest(0)) is not None and s.t_s > t_stop + 2.0, 30, "stop")
+        assert team.mode(0) == ap.offboard_mode, "ArduPilot stays in GUIDED"
+        before = [
+            s.speed_m_s
+            for s in team.samples_after(0, killed_at.t_s + 0.5)
+            if s.t_s < killed_at.t_s + GUID_TIMEOUT_S - 0.5
+        ]
+        assert before and min(before) > 1.0, f"still flying before GUID_TIMEOUT: {before}"
+        after = [s.speed_m_s for s in team.samples_after(0, t_stop)]
+        assert after and max(after) < 0.5, f"stopped after GUID_TIMEOUT: {after}"
+        s0 = team.latest(0)
+        assert s0 is not None and s0.rel_alt_m > 0.5 * team.mission.altitude_m, "still airborne"
+    # Vehicle 2 lands.
+    wait_for(lambda: (s := team.latest(2)) is not None and s.rel_alt_m < 1.0, 60, "v2 to land")

@@ -1,0 +1,104 @@
+"""`nf-sitl fly --sim px4|ardupilot`: the whole pipeline on real firmware, as a user runs it.
+
+Skipped, with the reason, when NF_PX4_SITL / NF_ARDUPILOT_SITL is not set (the tests
+that need no firmware, the missing-build message, always run).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bridge.flightlog.reader import read_log
+from sitl.firmware import ENV_VARS
+
+# Three vehicles, homes 10 m apart eastwards from the default home; the target 40 m
+# north of the middle one. Small, so that a flight is over in well under a minute.
+SCENARIO = """\
+name = "realsitl"
+[mission]
+target = [47.3981018, 8.5457265]
+radius_m = 30.0
+altitude_m = 10.0
+[sim]
+vehicles = 3
+[harness]
+settle_s = 10.0
+"""
+SPEED = {"px4": 4.0, "ardupilot": 8.0}
+
+
+def nf_sitl(
+    *args: str, timeout: float = 240, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "sitl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+@pytest.mark.realsitl
+@pytest.mark.slow
+@pytest.mark.parametrize("sim", ["px4", "ardupilot"])
+def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
+    if not os.environ.get(ENV_VARS[sim]):
+        pytest.skip(f"{ENV_VARS[sim]} is not set: no {sim} SITL build to fly (docs/sitl.md)")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(SCENARIO)
+    out = tmp_path / "flight.mcap"
+    p = nf_sitl(
+        "fly", "--scenario", str(scenario), "--sim", sim, "--speed", f"{SPEED[sim]:g}",
+        "--duration", "150", "--json", "--out", str(out),
+    )  # fmt: skip
+    assert p.returncode in (0, 1), p.stderr[-3000:]
+    summary = json.loads(p.stdout)
+    assert summary["sim"] == sim and summary["n"] == 3
+    # The team flew the mission on the firmware: airborne, spread on the circle, no
+    # collision. (Whether it also settles to the criteria is the guidance's business and
+    # is measured in docs/sitl.md; PX4's teams hunt, which the smoothness issue tackles.)
+    assert summary["collisions"] == 0 and summary["min_distance_m"] >= 5.0
+    assert summary["eta_d"] >= 0.99 and summary["radial_error"] <= 0.03, summary
+    assert 0.3 * SPEED[sim] < summary["achieved_speed"] <= 1.05 * SPEED[sim]
+    # Every process was stopped: nothing mentions the run's folder any more.
+    pgrep = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
+    assert pgrep.stdout.strip() == ""
+
+    log = read_log(out)
+    states = {m.topic for m in log.messages if m.topic.endswith("/state")}
+    assert len(states - {"/target/state"}) == 3, states
+    a = subprocess.run(
+        [sys.executable, "-m", "bridge.flightlog.cli", "analyze", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert a.returncode == 0, a.stderr
+    analyzed = json.loads(a.stdout)
+    for key in ("eta_d", "radial_error", "spacing_error_deg", "min_distance_m"):
+        assert analyzed[key] == pytest.approx(summary[key], rel=1e-9, abs=1e-12), key
+
+
+@pytest.mark.parametrize("sim", ["px4", "ardupilot"])
+def test_a_missing_build_is_one_line_naming_the_flag_and_the_variable(
+    sim: str, tmp_path: Path
+) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ENV_VARS.values()}
+    p = nf_sitl("fly", "--sim", sim, "--out", str(tmp_path / "x.mcap"), env=env, timeout=30)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    assert f"--{sim}-sitl" in lines[0] and ENV_VARS[sim] in lines[0] and "docs/sitl.md" in lines[0]
+
+
+def test_a_folder_that_is_no_build_is_named(tmp_path: Path) -> None:
+    p = nf_sitl("fly", "--sim", "px4", "--px4-sitl", str(tmp_path), timeout=30)
+    assert p.returncode == 2
+    assert str(tmp_path) in p.stderr and "bin/px4" in p.stderr
