@@ -309,6 +309,14 @@ class StartupMachine:
                     (MSG_ID_LOCAL_POSITION_NED, -1, 0, 0, 0, 0, 0),
                 ),
             ]
+            self._stream_queue += [
+                Command(
+                    f"interval {name} off",
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    (msgid, -1, 0, 0, 0, 0, 0),
+                )
+                for name, msgid in ap.unused_streams
+            ]
             if not self.is_px4:
                 self._stream_queue.append(
                     Command(

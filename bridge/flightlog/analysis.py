@@ -27,6 +27,7 @@ from bridge.flightlog.metadata import REQUIRED_MISSION_KEYS
 from bridge.flightlog.reader import FlightLog, LogMessage, bad_message
 from bridge.guidance import MissionConfig
 from bridge.guidance.metrics import metric_series, trajectory_metrics
+from bridge.guidance.smoothness import criteria_series, smoothness
 
 Array = NDArray[np.float64]
 
@@ -95,14 +96,15 @@ def common_time_base(tracks: Mapping[int, Track], dt_s: float | None = None) -> 
 
 
 def resample(tracks: Mapping[int, Track], t_s: Array) -> tuple[Array, Array]:
-    """Positions q (T, N, 2) and horizontal speeds (T, N) of the tracks at times t_s."""
+    """Positions q (T, N, 2) and reported horizontal velocities (T, N, 2) of the tracks
+    at times t_s."""
     q = np.empty((t_s.size, len(tracks), 2))
-    speed = np.empty((t_s.size, len(tracks)))
+    vel = np.empty((t_s.size, len(tracks), 2))
     for j, tr in enumerate(tracks.values()):
-        q[:, j, 0] = np.interp(t_s, tr.t_s, tr.ne_m[:, 0])
-        q[:, j, 1] = np.interp(t_s, tr.t_s, tr.ne_m[:, 1])
-        speed[:, j] = np.interp(t_s, tr.t_s, np.hypot(tr.vel_ned_m_s[:, 0], tr.vel_ned_m_s[:, 1]))
-    return q, speed
+        for axis in (0, 1):
+            q[:, j, axis] = np.interp(t_s, tr.t_s, tr.ne_m[:, axis])
+            vel[:, j, axis] = np.interp(t_s, tr.t_s, tr.vel_ned_m_s[:, axis])
+    return q, vel
 
 
 def target_track(messages: Iterable[LogMessage], start_unix_ns: int) -> tuple[Array, Array]:
@@ -169,7 +171,8 @@ class FlightAnalysis:
     speed_m_s: Array  # (T, N) horizontal speed
     target_ne_m: Array  # (2,)
     cfg: MissionConfig
-    metrics: dict[str, Any]  # RunMetrics.as_dict(): the sweep's names
+    vel_ne_m_s: Array  # (T, N, 2) reported horizontal velocity
+    metrics: dict[str, Any]  # RunMetrics.as_dict() and Smoothness.as_dict(): the sweep's
     series: dict[str, Array]  # eta_d, radial_error, min_distance_m, ... each (T,)
 
 
@@ -185,11 +188,17 @@ def analyze_messages(
     cfg = mission_config(mission, overrides)
     tracks = vehicle_tracks(messages, start_unix_ns)
     t = common_time_base(tracks, dt_s)
-    q, speed = resample(tracks, t)
+    q, vel = resample(tracks, t)
+    speed = np.hypot(vel[..., 0], vel[..., 1])
     tgt = target_ne_m(messages, start_unix_ns, mission)
-    metrics = trajectory_metrics(t, q, tgt, cfg).as_dict()
+    run = trajectory_metrics(t, q, tgt, cfg)
     series = {k: np.asarray(v, dtype=np.float64) for k, v in metric_series(q, tgt, cfg).items()}
-    return FlightAnalysis(t, list(tracks), q, speed, tgt, cfg, metrics, series)
+    ok = criteria_series(series["eta_d"], series["radial_error"], series["spacing_error_deg"])
+    metrics = {
+        **run.as_dict(),
+        **smoothness(t, q, vel, ok, run.t_conv_s, tgt, cfg).as_dict(),
+    }
+    return FlightAnalysis(t, list(tracks), q, speed, tgt, cfg, vel, metrics, series)
 
 
 def analyze_log(

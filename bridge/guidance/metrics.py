@@ -93,10 +93,17 @@ def time_lower_bound_s(
     and refined by golden-section search around the best grid point; the assignment
     is an exact bottleneck (min-max) assignment. For N = 1 it is |r - b2| / v_max.
     """
+    return time_lower_bound_rotation(q0_ne_m, target_ne_m, cfg, rotations)[0]
+
+
+def time_lower_bound_rotation(
+    q0_ne_m: Array, target_ne_m: Array, cfg: MissionConfig, rotations: int = 180
+) -> tuple[float, float]:
+    """(T_lb, the slot rotation in rad that attains it); see ``time_lower_bound_s``."""
     n = q0_ne_m.shape[0]
     if n == 1:
         r = float(ranges_m(q0_ne_m, target_ne_m)[0])
-        return abs(r - cfg.radius_m) / cfg.max_speed_m_s
+        return abs(r - cfg.radius_m) / cfg.max_speed_m_s, 0.0
     period = 2.0 * math.pi if n == 2 else slot_angle_rad(n)
 
     def worst(rot: float) -> float:
@@ -121,8 +128,8 @@ def time_lower_bound_s(
             lo, a, fa = a, b, fb
             b = lo + g * (hi - lo)
             fb = worst(b)
-    best = min(float(vals[i]), fa, fb)
-    return best / cfg.max_speed_m_s
+    best, rot = min((float(vals[i]), float(grid[i])), (fa, a), (fb, b))
+    return best / cfg.max_speed_m_s, rot
 
 
 @dataclass(frozen=True)

@@ -173,6 +173,9 @@ class Autopilot:
     takeoff_alt_param: str | None
     speed_limit_param: str
     sysid_param: str
+    #: streams the firmware sends the onboard link unasked that the bridge never reads:
+    #: turned off at start-up (SET_MESSAGE_INTERVAL -1), (name, message id)
+    unused_streams: tuple[tuple[str, int], ...] = ()
     _by_word: MappingProxyType[int, str] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -281,6 +284,22 @@ class Px4(Autopilot):
     takeoff_alt_param: str | None = "MIS_TAKEOFF_ALT"
     speed_limit_param: str = "MPC_XY_VEL_MAX"
     sysid_param: str = "MAV_SYS_ID"
+    # Measured on PX4 v1.16 SIH's onboard link (14540 + i), about 520 messages/s in all;
+    # these are 90 % of it. LOCAL_POSITION_NED is turned off for every autopilot; kept:
+    # GLOBAL_POSITION_INT (asked at the guidance rate), POSITION_TARGET_LOCAL_NED (the
+    # command-latency check), HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME.
+    unused_streams: tuple[tuple[str, int], ...] = (
+        ("ATTITUDE", 30),  # 116 Hz
+        ("HIGHRES_IMU", 105),  # 62 Hz
+        ("ATTITUDE_QUATERNION", 31),  # 58 Hz
+        ("ODOMETRY", 331),  # 37 Hz
+        ("ALTITUDE", 141),  # 13 Hz
+        ("DISTANCE_SENSOR", 132),
+        ("ATTITUDE_TARGET", 83),
+        ("SERVO_OUTPUT_RAW", 36),
+        ("VFR_HUD", 74),
+        ("GPS_RAW_INT", 24),  # 10 Hz
+    )
 
     def set_mode_params(self, mode: str) -> tuple[float, float, float, float, float, float, float]:
         word = self.custom_mode(mode)

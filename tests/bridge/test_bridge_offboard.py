@@ -51,7 +51,7 @@ class Sim:
 
     def run_streams(self) -> None:
         """Accept every SET_MESSAGE_INTERVAL until the machine waits for a position."""
-        for _ in range(10):
+        for _ in range(40):
             for cmd in self.step():
                 assert cmd.command == MAV_CMD_SET_MESSAGE_INTERVAL
                 self.answer(cmd, 0)
@@ -91,6 +91,9 @@ def test_px4_sequence_streams_before_offboard_then_arms_and_climbs() -> None:
     s.run_streams()
     intervals = [c.params[0] for c in s.sent]
     assert 33 in intervals and s.sent[0].params[1] == 100_000  # GLOBAL_POSITION_INT at 10 Hz
+    # PX4's busy unasked streams (ATTITUDE 116 Hz, HIGHRES_IMU ...) and LOCAL_POSITION_NED off.
+    off = {c.params[0] for c in s.sent if c.params[1] == -1}
+    assert off == {32, *(msgid for _, msgid in PX4.unused_streams)} and 33 not in off
     s.obs = replace(s.obs, position_at_s=s.t + 0.1, rel_alt_m=0.0)
     s.step()
     assert s.m.phase is Phase.PRESTREAM

@@ -1,0 +1,147 @@
+"""Smoothness metrics (system.md, "Smoothness metrics", contract names): how a team flies,
+not only where it ends. Pure functions of sampled trajectories; the sweep computes them
+from the simulated velocities, a flight from the velocities the autopilots report.
+
+- ``reversals``: (vehicle, t) pairs where the horizontal velocity at t and at t + 1 s are
+  both above 1 m/s and differ in direction by more than 120 deg, summed over the team.
+- ``path_ratio``: horizontal path flown by the team from the start to T_conv (to the end
+  if it never converged), over the sum of the straight-line distances of the
+  assignment-optimal matching of starts to slots (T_lb's slot rotation).
+- ``held_speed_m_s``: once the criteria (eta_D, radial and spacing error) first hold, the
+  largest mean horizontal speed of any vehicle over the following 20 s (or to the end).
+- ``settled``: the criteria held for 20 s continuously, with every vehicle's mean speed
+  over those 20 s at most 0.1 m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from bridge.guidance.config import MissionConfig
+from bridge.guidance.metrics import (
+    ETA_D_MIN,
+    RADIAL_ERROR_MAX,
+    SPACING_ERROR_MAX_DEG,
+    slots_ne_m,
+    time_lower_bound_rotation,
+)
+
+Array = NDArray[np.float64]
+
+REVERSAL_LAG_S = 1.0
+REVERSAL_MIN_SPEED_M_S = 1.0
+REVERSAL_ANGLE_DEG = 120.0
+HOLD_WINDOW_S = 20.0
+SETTLED_SPEED_M_S = 0.1
+
+
+@dataclass(frozen=True)
+class Smoothness:
+    """The four contract metrics of one run."""
+
+    reversals: int
+    path_ratio: float
+    held_speed_m_s: float | None  # None: the criteria never held
+    settled: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def reversals(t_s: Array, vel_ne_m_s: Array) -> int:
+    """Count of (vehicle, k) with |v(t_k)|, |v(t_k + 1 s)| > 1 m/s and an angle between
+    them above 120 deg. t (T,) increasing; vel (T, N, 2). The later sample is the first
+    one at or after t_k + 1 s."""
+    t = np.asarray(t_s, dtype=np.float64)
+    v = np.asarray(vel_ne_m_s, dtype=np.float64)
+    later = np.searchsorted(t, t + REVERSAL_LAG_S - 1e-9)
+    has = later < t.size
+    a, b = v[has], v[later[has]]
+    sa, sb = np.hypot(a[..., 0], a[..., 1]), np.hypot(b[..., 0], b[..., 1])
+    fast = (sa > REVERSAL_MIN_SPEED_M_S) & (sb > REVERSAL_MIN_SPEED_M_S)
+    cos = np.sum(a * b, axis=-1) / np.where(fast, sa * sb, 1.0)
+    return int(np.count_nonzero(fast & (cos < math.cos(math.radians(REVERSAL_ANGLE_DEG)))))
+
+
+def optimal_matching_distance_m(q0_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> float:
+    """Sum of straight-line distances of the min-sum matching of starts to the slots at
+    T_lb's rotation."""
+    n = q0_ne_m.shape[0]
+    _, rotation = time_lower_bound_rotation(q0_ne_m, target_ne_m, cfg)
+    slots = slots_ne_m(n, rotation, target_ne_m, cfg)
+    if n == 1:
+        r = float(np.hypot(*(q0_ne_m[0] - target_ne_m)))
+        return abs(r - cfg.radius_m)
+    cost = np.linalg.norm(q0_ne_m[:, None, :] - slots[None, :, :], axis=-1)
+    rows, cols = linear_sum_assignment(cost)
+    return float(cost[rows, cols].sum())
+
+
+def path_length_m(q_ne_m: Array) -> float:
+    """Horizontal path of the whole team along q (T, N, 2)."""
+    d = np.diff(q_ne_m, axis=0)
+    return float(np.sum(np.hypot(d[..., 0], d[..., 1])))
+
+
+def criteria_series(eta: Array, radial: Array, spacing_deg: Array) -> NDArray[np.bool_]:
+    """Per sample: do eta_D, the radial and the spacing error meet the success rule?"""
+    return np.asarray(
+        (eta >= ETA_D_MIN) & (radial <= RADIAL_ERROR_MAX) & (spacing_deg <= SPACING_ERROR_MAX_DEG)
+    )
+
+
+def window_mean_speeds(t: Array, speed: Array) -> tuple[Array, NDArray[np.intp]]:
+    """For every sample k: each vehicle's time-weighted mean speed over [t_k, t_k + 20 s]
+    (or to the end), (T, N); and the index of the window's last sample, (T,)."""
+    dt = np.diff(t)[:, None]
+    cum = np.concatenate(
+        [np.zeros((1, speed.shape[1])), np.cumsum(0.5 * (speed[1:] + speed[:-1]) * dt, axis=0)]
+    )
+    last = np.searchsorted(t, t + HOLD_WINDOW_S, side="right") - 1
+    span = t[last] - t
+    mean = np.where(
+        (span > 0)[:, None],
+        (cum[last] - cum) / np.where(span > 0, span, 1.0)[:, None],
+        speed,
+    )
+    return np.asarray(mean), last
+
+
+def smoothness(
+    t_s: Array,
+    q_ne_m: Array,
+    vel_ne_m_s: Array,
+    ok: NDArray[np.bool_],
+    t_conv_s: float | None,
+    target_ne_m: Array,
+    cfg: MissionConfig,
+) -> Smoothness:
+    """The four metrics of one run: t (T,), q and vel (T, N, 2), ``ok`` (T,) the criteria
+    per sample (``criteria_series``), T_conv (None if it never converged)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    q = np.asarray(q_ne_m, dtype=np.float64)
+    v = np.asarray(vel_ne_m_s, dtype=np.float64)
+    speed = np.hypot(v[..., 0], v[..., 1])
+    end = t.size if t_conv_s is None else int(np.searchsorted(t, t_conv_s, side="right"))
+    best = optimal_matching_distance_m(q[0], np.asarray(target_ne_m, dtype=np.float64), cfg)
+    flown = path_length_m(q[: max(end, 1)])
+    ratio = flown / best if best > 0 else (1.0 if flown == 0 else math.inf)
+    held: float | None = None
+    settled = False
+    hits = np.flatnonzero(ok)
+    if hits.size:
+        mean, last = window_mean_speeds(t, speed)
+        team_max = np.max(mean, axis=1)
+        held = float(team_max[hits[0]])
+        # A window starting at k: inside the data, the criteria at every sample of it.
+        bad = np.concatenate([[0], np.cumsum(~np.asarray(ok, dtype=bool))])
+        all_ok = bad[last + 1] - bad[: t.size] == 0
+        inside = t[-1] - t >= HOLD_WINDOW_S
+        settled = bool(np.any(inside & all_ok & (team_max <= SETTLED_SPEED_M_S)))
+    return Smoothness(reversals(t, v), ratio, held, settled)
