@@ -148,8 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--time-scale",
         type=float,
         metavar="F",
-        help="simulation speed factor of the autopilot; scales every timeout and "
-        "re-send rate of this daemon (default 1)",
+        help="simulation speed factor asked of the autopilot (default 1): every timeout "
+        "and rate of this daemon is in simulation seconds, counted at the rate the "
+        "autopilot's time_boot_ms is measured to run, F until that is known",
     )
     t.add_argument(
         "--position-rate",

@@ -27,7 +27,9 @@ from sitl_team import SitlTeam
 
 from bridge.mavlink.autopilots import AUTOPILOTS
 
-pytestmark = [pytest.mark.realsitl, pytest.mark.slow]
+# One worker flies the real firmware, one flight at a time (make test: --dist loadgroup):
+# two at once on two cores starve each other, and the event loops stall for seconds.
+pytestmark = [pytest.mark.realsitl, pytest.mark.slow, pytest.mark.xdist_group("realsitl")]
 
 MAV_CMD_DO_SET_MODE = 176
 # Speed factors: PX4 SIH at 4x costs about a quarter core per instance here; ArduPilot

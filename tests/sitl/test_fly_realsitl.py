@@ -47,6 +47,7 @@ def nf_sitl(
 
 @pytest.mark.realsitl
 @pytest.mark.slow
+@pytest.mark.xdist_group("realsitl")  # one real flight at a time (test_bridge_realsitl.py)
 @pytest.mark.parametrize("sim", ["px4", "ardupilot"])
 def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     if not os.environ.get(ENV_VARS[sim]):
@@ -56,7 +57,7 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     out = tmp_path / "flight.mcap"
     p = nf_sitl(
         "fly", "--scenario", str(scenario), "--sim", sim, "--speed", f"{SPEED[sim]:g}",
-        "--duration", "150", "--json", "--out", str(out),
+        "--duration", "90", "--json", "--out", str(out),
     )  # fmt: skip
     assert p.returncode in (0, 1), p.stderr[-3000:]
     summary = json.loads(p.stdout)
