@@ -32,6 +32,19 @@ from bridge.guidance.smoothness import criteria_series, smoothness
 Array = NDArray[np.float64]
 
 STATE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/state$")
+GUIDANCE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/guidance$")
+
+
+def guidance_start_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
+    """When the last vehicle took its first guidance step (s since mission start): from
+    then on the whole team flies the law. None if a log has no guidance records."""
+    first: dict[int, int] = {}
+    for m in messages:
+        match = GUIDANCE_TOPIC_RE.match(m.topic)
+        if match is not None:
+            sysid = int(match.group(1))
+            first[sysid] = min(first.get(sysid, m.log_time_ns), m.log_time_ns)
+    return (max(first.values()) - start_unix_ns) / 1e9 if first else None
 
 
 @dataclass(frozen=True)
@@ -194,9 +207,13 @@ def analyze_messages(
     run = trajectory_metrics(t, q, tgt, cfg)
     series = {k: np.asarray(v, dtype=np.float64) for k, v in metric_series(q, tgt, cfg).items()}
     ok = criteria_series(series["eta_d"], series["radial_error"], series["spacing_error_deg"])
+    t_guided = guidance_start_s(messages, start_unix_ns)
     metrics = {
         **run.as_dict(),
         **smoothness(t, q, vel, ok, run.t_conv_s, tgt, cfg).as_dict(),
+        # T_conv counts from mission start (take-off included); from the first step of
+        # the law it is t_conv_s - guidance_start_s.
+        "guidance_start_s": t_guided,
     }
     return FlightAnalysis(t, list(tracks), q, speed, tgt, cfg, vel, metrics, series)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from bridge.flightlog.reader import read_log
+from bridge.mavlink.autopilots import AUTOPILOTS
 from sitl.firmware import ENV_VARS
 
 # Three vehicles, homes 10 m apart eastwards from the default home; the target 40 m
@@ -25,12 +26,16 @@ name = "realsitl"
 target = [47.3981018, 8.5457265]
 radius_m = 30.0
 altitude_m = 10.0
+end_action = "{end_action}"
 [sim]
 vehicles = 3
 [harness]
 settle_s = 10.0
 """
 SPEED = {"px4": 4.0, "ardupilot": 8.0}
+# The end action the bridges fly when the harness stops them: one per firmware, so that
+# between this file and test_bridge_realsitl.py (land) every end action is confirmed.
+END_ACTION = {"px4": "rtl", "ardupilot": "hold"}
 
 
 def nf_sitl(
@@ -53,7 +58,7 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     if not os.environ.get(ENV_VARS[sim]):
         pytest.skip(f"{ENV_VARS[sim]} is not set: no {sim} SITL build to fly (docs/sitl.md)")
     scenario = tmp_path / "s.toml"
-    scenario.write_text(SCENARIO)
+    scenario.write_text(SCENARIO.format(end_action=END_ACTION[sim]))
     out = tmp_path / "flight.mcap"
     p = nf_sitl(
         "fly", "--scenario", str(scenario), "--sim", sim, "--speed", f"{SPEED[sim]:g}",
@@ -75,6 +80,12 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     log = read_log(out)
     states = {m.topic for m in log.messages if m.topic.endswith("/state")}
     assert len(states - {"/target/state"}) == 3, states
+    # Each bridge flew its end action and saw it in the firmware's HEARTBEAT.
+    ap = AUTOPILOTS[sim]
+    mode = {"hold": ap.hold_mode, "land": ap.land_mode, "rtl": ap.rtl_mode}[END_ACTION[sim]]
+    events = [m.data["message"] for m in log.messages if m.topic == "/events"]
+    confirmed = [e for e in events if e == f"end action: HEARTBEAT shows {mode}"]
+    assert len(confirmed) == 3, [e for e in events if "end action" in e]
     a = subprocess.run(
         [sys.executable, "-m", "bridge.flightlog.cli", "analyze", str(out), "--json"],
         capture_output=True,
