@@ -98,6 +98,7 @@ def _build(env: str) -> str:
 
 @pytest.mark.realsitl
 @pytest.mark.slow
+@pytest.mark.xdist_group("realsitl")  # one real flight at a time (test_fly_realsitl.py)
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize(
     ("sim", "env", "preset", "speed"),

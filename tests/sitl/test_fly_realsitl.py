@@ -1,0 +1,116 @@
+"""`nf-sitl fly --sim px4|ardupilot`: the whole pipeline on real firmware, as a user runs it.
+
+Skipped, with the reason, when NF_PX4_SITL / NF_ARDUPILOT_SITL is not set (the tests
+that need no firmware, the missing-build message, always run).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bridge.flightlog.reader import read_log
+from bridge.mavlink.autopilots import AUTOPILOTS
+from sitl.firmware import ENV_VARS
+
+# Three vehicles, homes 10 m apart eastwards from the default home; the target 40 m
+# north of the middle one. Small, so that a flight is over in well under a minute.
+SCENARIO = """\
+name = "realsitl"
+[mission]
+target = [47.3981018, 8.5457265]
+radius_m = 30.0
+altitude_m = 10.0
+end_action = "{end_action}"
+[sim]
+vehicles = 3
+[harness]
+settle_s = 10.0
+"""
+SPEED = {"px4": 4.0, "ardupilot": 8.0}
+# The end action the bridges fly when the harness stops them: one per firmware, so that
+# between this file and test_bridge_realsitl.py (land) every end action is confirmed.
+END_ACTION = {"px4": "rtl", "ardupilot": "hold"}
+
+
+def nf_sitl(
+    *args: str, timeout: float = 240, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "sitl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+@pytest.mark.realsitl
+@pytest.mark.slow
+@pytest.mark.xdist_group("realsitl")  # one real flight at a time (test_bridge_realsitl.py)
+@pytest.mark.parametrize("sim", ["px4", "ardupilot"])
+def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
+    if not os.environ.get(ENV_VARS[sim]):
+        pytest.skip(f"{ENV_VARS[sim]} is not set: no {sim} SITL build to fly (docs/sitl.md)")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(SCENARIO.format(end_action=END_ACTION[sim]))
+    out = tmp_path / "flight.mcap"
+    p = nf_sitl(
+        "fly", "--scenario", str(scenario), "--sim", sim, "--speed", f"{SPEED[sim]:g}",
+        "--duration", "90", "--json", "--out", str(out),
+    )  # fmt: skip
+    assert p.returncode in (0, 1), p.stderr[-3000:]
+    summary = json.loads(p.stdout)
+    assert summary["sim"] == sim and summary["n"] == 3
+    # The team flew the mission on the firmware: airborne, spread on the circle, no
+    # collision. (Whether it also settles to the criteria is the guidance's business and
+    # is measured in docs/sitl.md; PX4's teams hunt, which the smoothness issue tackles.)
+    assert summary["collisions"] == 0 and summary["min_distance_m"] >= 5.0
+    assert summary["eta_d"] >= 0.99 and summary["radial_error"] <= 0.03, summary
+    assert 0.3 * SPEED[sim] < summary["achieved_speed"] <= 1.05 * SPEED[sim]
+    # Every process was stopped: nothing mentions the run's folder any more.
+    pgrep = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
+    assert pgrep.stdout.strip() == ""
+
+    log = read_log(out)
+    states = {m.topic for m in log.messages if m.topic.endswith("/state")}
+    assert len(states - {"/target/state"}) == 3, states
+    # Each bridge flew its end action and saw it in the firmware's HEARTBEAT.
+    ap = AUTOPILOTS[sim]
+    mode = {"hold": ap.hold_mode, "land": ap.land_mode, "rtl": ap.rtl_mode}[END_ACTION[sim]]
+    events = [m.data["message"] for m in log.messages if m.topic == "/events"]
+    confirmed = [e for e in events if e == f"end action: HEARTBEAT shows {mode}"]
+    assert len(confirmed) == 3, [e for e in events if "end action" in e]
+    a = subprocess.run(
+        [sys.executable, "-m", "bridge.flightlog.cli", "analyze", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert a.returncode == 0, a.stderr
+    analyzed = json.loads(a.stdout)
+    for key in ("eta_d", "radial_error", "spacing_error_deg", "min_distance_m"):
+        assert analyzed[key] == pytest.approx(summary[key], rel=1e-9, abs=1e-12), key
+
+
+@pytest.mark.parametrize("sim", ["px4", "ardupilot"])
+def test_a_missing_build_is_one_line_naming_the_flag_and_the_variable(
+    sim: str, tmp_path: Path
+) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ENV_VARS.values()}
+    p = nf_sitl("fly", "--sim", sim, "--out", str(tmp_path / "x.mcap"), env=env, timeout=30)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    assert f"--{sim}-sitl" in lines[0] and ENV_VARS[sim] in lines[0] and "docs/sitl.md" in lines[0]
+
+
+def test_a_folder_that_is_no_build_is_named(tmp_path: Path) -> None:
+    p = nf_sitl("fly", "--sim", "px4", "--px4-sitl", str(tmp_path), timeout=30)
+    assert p.returncode == 2
+    assert str(tmp_path) in p.stderr and "bin/px4" in p.stderr
