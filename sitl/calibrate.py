@@ -16,8 +16,10 @@ segment is stamped with the newest ``time_boot_ms`` seen when its first setpoint
 The JSON file (``TRACE_FORMAT``) holds the segments and the samples, so fitting and the
 figure (``sitl.calibration``) run without firmware.
 
-The firmware is started here with ``subprocess`` (one instance, its own working
-directory under /tmp) and always stopped by its PID, also on errors and Ctrl-C.
+The firmware is planned by ``sitl.firmware`` (as ``nf-sitl fly --sim`` plans it: the
+build found by flag or NF_PX4_SITL / NF_ARDUPILOT_SITL, PX4's links repaired, free
+ports), started here with ``subprocess`` (one instance, its own working directory under
+/tmp) and always stopped by its PID, also on errors and Ctrl-C.
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ import json
 import math
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -40,6 +41,9 @@ from pathlib import Path
 from typing import Any
 
 from bridge.errors import BridgeError, ConfigError
+from sitl.firmware import ardupilot_ports, locate, plan_ardupilot, plan_px4, prepare_px4
+from sitl.plan import ProcessSpec
+from sitl.ports import ardupilot_instance_free, px4_instance_free, udp_free
 
 TRACE_FORMAT = "nf-calibration-trace/1"
 ALTITUDE_M = 10.0
@@ -97,57 +101,39 @@ class Trace:
 
 
 # ---------------------------------------------------------------------- firmware processes
-def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def _free_udp_block(n: int) -> int:
+    """A port p with p .. p+n-1 free on 127.0.0.1 (UDP)."""
+    for _ in range(200):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = int(s.getsockname()[1])
+        if base + n < 65536 and all(udp_free(p) for p in range(base, base + n)):
+            return base
+    raise CalibrationError("no free block of UDP ports on 127.0.0.1")
 
 
-def _port_free(port: int, kind: int) -> bool:
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_instance(sim: str, first: int = 7, last: int = 40) -> int:
-    """The first instance number >= ``first`` whose main ports are free now (PX4: UDP
-    14540+i, 14580+i, 18570+i; ArduPilot: TCP 5760+10i, 5762+10i, UDP 5501+10i)."""
+def free_instance(sim: str, first: int = 7, last: int = 60) -> int:
+    """The first instance number >= ``first`` that no firmware holds now (PX4: its lock
+    file; ArduPilot: its TCP ports), by ``sitl.ports``' rules."""
+    free = px4_instance_free if sim == "px4" else ardupilot_instance_free
     for i in range(first, last + 1):
-        if sim == "px4":
-            ports = [(p, socket.SOCK_DGRAM) for p in (14540 + i, 14580 + i, 18570 + i)]
-        else:
-            ports = [(5760 + 10 * i, socket.SOCK_STREAM), (5762 + 10 * i, socket.SOCK_STREAM),
-                     (5501 + 10 * i, socket.SOCK_DGRAM)]  # fmt: skip
-        if all(_port_free(p, k) for p, k in ports):
+        if free(i):
             return i
     raise CalibrationError(f"no free {sim} instance in {first}..{last}")
 
 
-def _wait_listening(port: int, timeout_s: float) -> None:
+def _wait_listening(port: int, timeout_s: float, proc: subprocess.Popen[bytes]) -> None:
     deadline = time.monotonic() + timeout_s
     while True:
         with socket.socket() as s:
             s.settimeout(0.5)
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
+        if proc.poll() is not None:
+            raise CalibrationError(f"the firmware exited ({proc.returncode}) before TCP {port}")
         if time.monotonic() > deadline:
             raise CalibrationError(f"nothing listens on TCP 127.0.0.1:{port} after {timeout_s:g} s")
         time.sleep(0.2)
-
-
-def _find_build(flag_value: str | None, env: str, probe: str, what: str) -> Path:
-    value = flag_value or os.environ.get(env)
-    if not value:
-        raise ConfigError(
-            env, None, f"no {what} build given", f"pass the folder or set {env} (docs/sitl.md)"
-        )
-    root = Path(value)
-    if not (root / probe).exists():
-        raise ConfigError(env, str(root), f"has no {probe}", f"point it at the {what} folder")
-    return root
 
 
 @dataclass
@@ -155,56 +141,31 @@ class Firmware:
     """A started vehicle process and how to talk to it."""
 
     url: str
-    pid: int
+    proc: subprocess.Popen[bytes]
     workdir: Path
     log_path: Path
-    proc: subprocess.Popen[bytes] | None = None
 
 
-def _alive(pid: int, proc: subprocess.Popen[bytes] | None) -> bool:
-    if proc is not None:
-        return proc.poll() is None
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    """SIGTERM, wait up to 5 s, then SIGKILL: the process is gone when this returns."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
+        proc.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5.0)
 
 
-def _stop_pid(pid: int, proc: subprocess.Popen[bytes] | None) -> None:
-    """SIGTERM, wait up to 5 s, then SIGKILL: the process is gone when this returns.
-
-    ``proc`` is our child when we started it directly; ArduPilot's ``run_instance.sh``
-    leaves the arducopter process to init, so it is only known by its PID.
-    """
-    for sig, wait_s in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-        if not _alive(pid, proc):
-            return
-        try:
-            os.kill(pid, sig)
-        except ProcessLookupError:
-            return
-        deadline = time.monotonic() + wait_s
-        while _alive(pid, proc) and time.monotonic() < deadline:
-            time.sleep(0.05)
-
-
-def _px4_bin(root: Path, bin_dir: Path) -> Path:
-    """A private copy of PX4's bin/ whose ``px4-*`` commands really run ``px4``.
-
-    The start-up script calls ``px4-param`` etc. through PATH. In the shared build those
-    names are 3-byte text files holding "px4" (symbolic links flattened by a copy), so
-    they fail with "Permission denied"; here they are made links to a copy of the binary.
-    """
-    bin_dir.mkdir(parents=True, exist_ok=True)
-    px4 = bin_dir / "px4"
-    shutil.copy2(root / "bin" / "px4", px4)
-    for entry in (root / "bin").iterdir():
-        if entry.name.startswith("px4-") and entry.name != "px4-alias.sh":
-            (bin_dir / entry.name).symlink_to("px4")
-        elif entry.name == "px4-alias.sh":
-            shutil.copy2(entry, bin_dir / entry.name)
-    return px4
+def _spawn(spec: ProcessSpec, log_file: Any) -> subprocess.Popen[bytes]:
+    if spec.cwd is not None:
+        spec.cwd.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen(
+        list(spec.argv), env={**os.environ, **spec.env}, cwd=spec.cwd,
+        stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        start_new_session=True,
+    )  # fmt: skip
 
 
 @contextmanager
@@ -216,64 +177,40 @@ def start_firmware(
     ardupilot_dir: str | None,
     speed: float = 1.0,
 ) -> Iterator[Firmware]:
-    """Start one vehicle (own working dir under /tmp) and stop it by PID on exit."""
+    """Start one vehicle, planned by ``sitl.firmware`` as ``nf-sitl fly --sim`` plans
+    them (own working dir under /tmp, free ports), and stop it by its PID on exit."""
     workdir = Path(tempfile.mkdtemp(prefix=f"nf-calib-{sim}-{instance}-"))
     log_path = workdir / "firmware.log"
     fw: Firmware | None = None
     try:
         with log_path.open("wb") as log_file:
             if sim == "px4":
-                root = _find_build(px4_dir, "NF_PX4_SITL", "bin/px4", "PX4 SITL")
-                env = {
-                    **os.environ,
-                    "PX4_SIMULATOR": "sihsim",
-                    "PX4_SIM_MODEL": "sihsim_quadx",
-                    "PX4_HOME_LAT": str(HOME[0]),
-                    "PX4_HOME_LON": str(HOME[1]),
-                    "PX4_HOME_ALT": str(HOME[2]),
-                    "PX4_SIM_SPEED_FACTOR": f"{speed:g}",
-                }
-                px4 = _px4_bin(root, workdir / "bin")
-                argv = [str(px4), "-i", str(instance), "-d", "-w", str(workdir / "run")]
-                argv.append(str(root / "etc"))
-                proc = subprocess.Popen(
-                    argv, env=env, stdout=log_file, stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL, start_new_session=True,
-                )  # fmt: skip
-                fw = Firmware(f"udpin:127.0.0.1:{14540 + instance}", proc.pid, workdir, log_path)
-                fw.proc = proc
+                build = locate("px4", px4_dir)
+                rc_dir = prepare_px4(build, workdir)
+                # The onboard link to `port` (from port+1); the GCS link (port+2 ->
+                # port+3) goes to a port nobody reads, so nothing else sees this vehicle.
+                port = _free_udp_block(4)
+                (vehicle,) = plan_px4(
+                    build, workdir, rc_dir, [instance], [port], port + 3, HOME, 0.0, speed
+                )
+                fw = Firmware(vehicle.connect, _spawn(vehicle.spec, log_file), workdir, log_path)
             elif sim == "ardupilot":
-                port = 5760 + 10 * instance
-                root = _find_build(ardupilot_dir, "NF_ARDUPILOT_SITL", "run_instance.sh", "SITL")
-                env = {
-                    **os.environ,
-                    "SITL_WORKDIR": str(workdir),
-                    "SPEEDUP": f"{speed:g}",
-                    "BG": "1",
-                }
-                home = f"{HOME[0]},{HOME[1]},{HOME[2]},0"
-                out = subprocess.run(
-                    [str(root / "run_instance.sh"), str(instance), str(instance + 1), home],
-                    env=env, capture_output=True, check=True, timeout=30,
-                )  # fmt: skip
-                pid = int(out.stdout.decode().strip().splitlines()[-1])
-                fw = Firmware(f"tcp:127.0.0.1:{port}", pid, workdir, log_path)
-                _wait_listening(port, 30.0)
+                build = locate("ardupilot", ardupilot_dir)
+                (vehicle,) = plan_ardupilot(build, workdir, [instance], HOME, 0.0, speed)
+                fw = Firmware(vehicle.connect, _spawn(vehicle.spec, log_file), workdir, log_path)
+                _wait_listening(ardupilot_ports(instance)[0], 30.0, fw.proc)
             else:
-                port = _free_port()
+                port = _free_udp_block(41)
                 personality = "ardupilot" if dynamics == "arducopter-sitl" else "px4"
-                argv = [
+                argv = (
                     str(Path(sys.executable).with_name("mock-autopilot")),
                     "--vehicles", "1", "--personality", personality,
                     "--base-port", str(port), "--gcs-port", "0", "--bind-host", "127.0.0.1",
                     "--dynamics", dynamics, "--seed", "0", "--speed", f"{speed:g}",
                     "--home", f"{HOME[0]},{HOME[1]},{HOME[2]}",
-                ]  # fmt: skip
-                proc = subprocess.Popen(
-                    argv, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-                )
-                fw = Firmware(f"udpin:127.0.0.1:{port}", proc.pid, workdir, log_path)
-                fw.proc = proc
+                )  # fmt: skip
+                spec = ProcessSpec(name="mock", argv=argv)
+                fw = Firmware(f"udpin:127.0.0.1:{port}", _spawn(spec, log_file), workdir, log_path)
         yield fw
     except BaseException:
         # Keep the working directory (the firmware's log) for the post-mortem.
@@ -283,7 +220,7 @@ def start_firmware(
         shutil.rmtree(workdir, ignore_errors=True)
     finally:
         if fw is not None:
-            _stop_pid(fw.pid, fw.proc)
+            _stop(fw.proc)
 
 
 # ---------------------------------------------------------------------- the flight
@@ -521,7 +458,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the mock's vehicle model (only with --sim mock)",
     )
     p.add_argument("--out", required=True, help="trace file to write (JSON)")
-    p.add_argument("--instance", type=int, default=7, help="firmware instance number (7)")
+    p.add_argument(
+        "--instance",
+        type=int,
+        default=None,
+        help="firmware instance number (default: the first free one from 7)",
+    )
     p.add_argument(
         "--hover-s",
         type=float,
@@ -542,6 +484,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.instance is None:
+        args.instance = 7 if args.sim == "mock" else free_instance(args.sim, 7)
     schedule = (("hover", args.hover_s, (0.0, 0.0)), *SCHEDULE[1:])
     trace = record(
         args.sim, args.dynamics, args.instance, args.px4_sitl, args.ardupilot_sitl, args.speed,

@@ -103,8 +103,8 @@ def _build(env: str) -> str:
 @pytest.mark.parametrize(
     ("sim", "env", "preset", "speed"),
     [
-        ("px4", "NF_PX4_SITL", "px4-sih", 4.0),
-        ("ardupilot", "NF_ARDUPILOT_SITL", "arducopter-sitl", 10.0),
+        ("px4", "NF_PX4_SITL", "px4-sih", 6.0),
+        ("ardupilot", "NF_ARDUPILOT_SITL", "arducopter-sitl", 20.0),
     ],
 )
 def test_recording_real_firmware_gives_a_trace_its_preset_matches(
