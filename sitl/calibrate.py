@@ -230,7 +230,6 @@ class Flight:
     def __init__(self, url: str, sim: str, on_sample: Callable[[Any], None]) -> None:
         from pymavlink import mavutil
 
-        self.mavutil = mavutil
         self.conn = mavutil.mavlink_connection(url, source_system=245, source_component=190)
         self.sim = sim
         self.on_sample = on_sample
@@ -238,7 +237,8 @@ class Flight:
         self.z_m = 0.0
         self.heartbeat: Any = None
         self.ekf_flags = 0
-        self.acks: list[Any] = []
+        #: command id -> result of its newest COMMAND_ACK (for error messages)
+        self.acks: dict[int, int] = {}
         self.target_system = 1
 
     def pump(self, seconds: float = 0.0) -> None:
@@ -262,7 +262,7 @@ class Flight:
             elif kind == "EKF_STATUS_REPORT":
                 self.ekf_flags = msg.flags
             elif kind == "COMMAND_ACK":
-                self.acks.append(msg)
+                self.acks[int(msg.command)] = int(msg.result)
 
     def wait(
         self, what: str, cond: Callable[[], bool], timeout_s: float, tick: Callable[[], None]
@@ -391,7 +391,11 @@ def _until(
     deadline = time.monotonic() + timeout_s
     while not cond():
         if time.monotonic() > deadline:
-            raise CalibrationError(f"{flight.sim}: not {what} after {timeout_s:g} s")
+            acks = ", ".join(f"{c}: {r}" for c, r in sorted(flight.acks.items())) or "none"
+            raise CalibrationError(
+                f"{flight.sim}: not {what} after {timeout_s:g} s (newest COMMAND_ACK "
+                f"results by command: {acks})"
+            )
         ask()
         end = time.monotonic() + 1.0
         while time.monotonic() < end and not cond():

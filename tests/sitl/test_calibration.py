@@ -4,6 +4,7 @@ recording tool against the real firmware (``realsitl``)."""
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -89,6 +90,23 @@ def test_report_table_and_figure(tmp_path: pytest.TempPathFactory) -> None:
     assert out.stat().st_size > 20_000
 
 
+SHORT = (("hover", 4.0, (0.0, 0.0)), ("step_up", 6.0, (3.0, 0.0)),
+         ("turn", 6.0, (0.0, 3.0)), ("step_down", 6.0, (0.0, 0.0)))  # fmt: skip
+
+
+def _short_trace(trace: Any) -> cal.Trace:
+    """A just-recorded ``sitl.calibrate.Trace`` as the analysis reads a file."""
+    s = trace.samples
+    return cal.Trace(
+        sim=trace.sim,
+        dynamics=trace.dynamics,
+        segments=tuple(trace.segments),
+        t_s=np.asarray(s["t_s"]),
+        pos_ne_m=np.column_stack([s["north_m"], s["east_m"]]),
+        vel_ne_m_s=np.column_stack([s["vn_m_s"], s["ve_m_s"]]),
+    )
+
+
 def _build(env: str) -> str:
     value = os.environ.get(env)
     if not value:
@@ -115,18 +133,24 @@ def test_recording_real_firmware_gives_a_trace_its_preset_matches(
     _build(env)
     # A shorter flight than the committed ones, faster than real time: the same
     # manoeuvres, 6 s each. Instances from 9 up: clear of the 0..6 other tests use.
-    short = (("hover", 4.0, (0.0, 0.0)), ("step_up", 6.0, (3.0, 0.0)),
-             ("turn", 6.0, (0.0, 3.0)), ("step_down", 6.0, (0.0, 0.0)))  # fmt: skip
     instance = free_instance(sim, first=9)
-    trace = record(sim, sim, instance=instance, speed=speed, schedule=short, settle_s=4.0)
-    s = trace.as_json()["samples"]
-    tr = cal.Trace(
-        sim=trace.sim,
-        dynamics=trace.dynamics,
-        segments=tuple(trace.segments),
-        t_s=np.asarray(s["t_s"]),
-        pos_ne_m=np.column_stack([s["north_m"], s["east_m"]]),
-        vel_ne_m_s=np.column_stack([s["vn_m_s"], s["ve_m_s"]]),
+    tr = _short_trace(
+        record(sim, sim, instance=instance, speed=speed, schedule=SHORT, settle_s=4.0)
     )
     for manoeuvre, e in cal.errors(tr, cal.replay(PRESETS[preset], tr)).items():
         assert e < cal.ACCEPT, f"{sim} {manoeuvre}: {100 * e:.1f} %"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("preset", "speed"), [("px4-sih", 8.0), ("arducopter-sitl", 8.0)])
+def test_recording_the_mock_process_gives_its_preset_back(preset: str, speed: float) -> None:
+    # The recording tool end to end against the mock-autopilot process (PX4 OFFBOARD or
+    # ArduPilot GUIDED procedure, chosen by the HEARTBEAT), faster than real time.
+    from sitl.calibrate import record
+
+    trace = _short_trace(record("mock", preset, speed=speed, schedule=SHORT, settle_s=2.0))
+    assert trace.sim == "mock" and trace.dynamics == preset
+    for manoeuvre, e in cal.errors(trace, cal.replay(PRESETS[preset], trace)).items():
+        assert e < 0.05, f"mock {preset} {manoeuvre}: {100 * e:.1f} %"
+    # ... and it is not the integrator the old mock was.
+    assert max(cal.errors(trace, cal.replay(PRESETS["integrator"], trace)).values()) > 0.15
