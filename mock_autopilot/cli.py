@@ -159,9 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument(
         "--failsafe",
-        choices=["hold", "land"],
-        default="hold",
-        help="PX4 action when offboard setpoints stop for COM_OF_LOSS_T",
+        choices=["position", "hold", "land"],
+        default="position",
+        help="PX4 action when offboard setpoints stop for COM_OF_LOSS_T (COM_OBL_RC_ACT): "
+        "position (PX4 v1.16's default; with no RC it shows POSCTL and descends to a "
+        "landing, as the real SITL does), hold (AUTO.LOITER) or land (AUTO.LAND)",
     )
     g.add_argument(
         "--param",

@@ -46,7 +46,7 @@ class MockConfig:
     wind_ne_m_s: tuple[float, float] = (0.0, 0.0)
     pos_noise_m: float = 0.0
     ekf_init_s: float | None = None
-    failsafe: str = "hold"
+    failsafe: str = "position"
     telemetry_hz: float | None = None
     duration_s: float | None = None
     param_overrides: tuple[tuple[str, float], ...] = ()
@@ -95,8 +95,8 @@ class MockConfig:
             math.isfinite(self.ekf_init_s) and self.ekf_init_s >= 0.0
         ):
             raise ConfigError("ekf_init_s", self.ekf_init_s, "must be >= 0")
-        if self.failsafe not in ("hold", "land"):
-            raise ConfigError("failsafe", self.failsafe, "unknown", "use hold or land")
+        if self.failsafe not in ("position", "hold", "land"):
+            raise ConfigError("failsafe", self.failsafe, "unknown", "use position, hold or land")
         if self.telemetry_hz is not None:
             _positive("telemetry_hz", self.telemetry_hz, upper=1000.0)
         if self.duration_s is not None:

@@ -10,8 +10,12 @@ Behaviour reproduced (see docs/mock_autopilot.md for the full table):
 * PX4 offboard: on the ground OFFBOARD is accepted without setpoints but arming is
   refused (TEMPORARILY_REJECTED) until a >= 2 Hz setpoint stream flows; in flight,
   without a stream, DO_SET_MODE OFFBOARD is ACKed ACCEPTED and the mode does not change;
-  OFFBOARD is left COM_OF_LOSS_T after the last setpoint for the COM_OBL_RC_ACT action
-  (hold, or land when 4). NAV_TAKEOFF climbs to MIS_TAKEOFF_ALT then holds.
+  OFFBOARD is left COM_OF_LOSS_T after the last setpoint for the COM_OBL_RC_ACT action:
+  0 (PX4 v1.16's default, "position mode"), with no RC as here, shows POSCTL and descends
+  at MPC_LAND_SPEED to a landing and a disarm, after which HEARTBEAT shows the mode the
+  user had asked for (OFFBOARD), disarmed: measured on the real PX4 SIH
+  (tests/bridge/test_bridge_realsitl.py); 5 holds (AUTO.LOITER); 4 lands (AUTO.LAND).
+  NAV_TAKEOFF climbs to MIS_TAKEOFF_ALT then holds.
   Auto-disarm COM_DISARM_PRFLT after arming without takeoff, COM_DISARM_LAND after landing.
 * ArduPilot Copter: EKF initialisation for ``ekf_init_s`` after boot (EKF_STATUS_REPORT
   without POS_HORIZ_ABS, CONST_POS_MODE set); position modes (GUIDED, LOITER, RTL)
@@ -64,6 +68,9 @@ GRID_S = 0.01
 #: Tolerance of timer comparisons, so float noise in the clock cannot move a timeout by
 #: a grid step.
 EPS_S = 1e-6
+#: PX4's COM_OBL_RC_ACT for each ``--failsafe``: 0 position mode (the firmware's
+#: default), 4 land, 5 hold.
+FAILSAFE_ACTIONS = {"position": 0, "land": 4, "hold": 5}
 #: Position-hold gain (1/s) of the hold/position controllers.
 HOLD_GAIN_1_S = 1.0
 #: Horizontal RTL speed (m/s) and arrival radius (m).
@@ -87,7 +94,7 @@ class VehicleConfig:
     wind_ne_m_s: tuple[float, float] = (0.0, 0.0)
     pos_noise_m: float = 0.0
     ekf_init_s: float | None = None
-    failsafe: str = "hold"
+    failsafe: str = "position"
     telemetry_hz: float | None = None
     seed: int = 0
     unix_start_us: int = 0
@@ -140,7 +147,7 @@ class Vehicle(CommandHandlers, GcsProtocol):
         overrides = dict(cfg.param_overrides)
         overrides.setdefault(self.ap.sysid_param, cfg.sysid)
         if self.p.name == "px4":
-            overrides.setdefault("COM_OBL_RC_ACT", 4 if cfg.failsafe == "land" else 5)
+            overrides.setdefault("COM_OBL_RC_ACT", FAILSAFE_ACTIONS[cfg.failsafe])
         self.params = ParamStore(self.p.params, overrides)
         self.boot_s = now_s
         self.t_s = now_s
@@ -155,6 +162,7 @@ class Vehicle(CommandHandlers, GcsProtocol):
         self._touchdown_s: float | None = None
         self._took_off = False
         self._takeoff_down_m = 0.0
+        self._mode_after_disarm: str | None = None
         self._rtl_phase = ""
         self._warned: set[str] = set()
         self._guided_zeroed = False
@@ -387,10 +395,16 @@ class Vehicle(CommandHandlers, GcsProtocol):
 
     def _offboard_lost(self, now_s: float) -> None:
         action = int(self.params["COM_OBL_RC_ACT"])
-        target = self.ap.land_mode if action == 4 else self.ap.hold_mode
+        target = {0: "POSCTL", 4: self.ap.land_mode}.get(action, self.ap.hold_mode)
         self._say(SEV_CRITICAL, f"Failsafe: no offboard, activating {target}")
         log.warning("vehicle %d: offboard lost at t=%.3f s, %s", self.cfg.sysid, now_s, target)
         self._set_mode(target, "offboard loss")
+        if action == 0 and self.landed == LandedState.IN_AIR:
+            # Position mode needs RC, which SITL has not: PX4 descends where it is and,
+            # once landed and disarmed, shows the user's mode again (OFFBOARD).
+            self._set_hold_here()
+            self.landed = LandedState.LANDING
+            self._mode_after_disarm = self.ap.offboard_mode
 
     def _ardupilot_timers(self, now_s: float) -> None:
         sp = self.setpoint
@@ -435,12 +449,15 @@ class Vehicle(CommandHandlers, GcsProtocol):
         self._armed_s = now_s
         self._took_off = False
         self._touchdown_s = None
+        self._mode_after_disarm: str | None = None
         self._say(SEV_INFO, "Armed")
 
     def _disarm(self, reason: str) -> None:
         self.armed = False
         self.landed = LandedState.ON_GROUND if self.state.on_ground else self.landed
         self._say(SEV_INFO, f"Disarmed ({reason})")
+        if self._mode_after_disarm is not None:
+            self.mode, self._mode_after_disarm = self._mode_after_disarm, None
 
     # ------------------------------------------------------------------ inbound
     def _for_us(self, target_system: int, target_component: int | None = None) -> bool:

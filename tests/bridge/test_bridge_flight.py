@@ -136,9 +136,10 @@ def test_broadcast_peers_team_of_three(fleet_factory: list[Fleet], tmp_path: Pat
 
 
 def proxied(
-    fleets: list[Fleet], tmp: Path, personality: str, *extra: str
+    fleets: list[Fleet], tmp: Path, personality: str, *extra: str, mock_args: tuple[str, ...] = ()
 ) -> tuple[Fleet, LinkProxy]:
     f = make(fleets, tmp, 1, personality)
+    f.mock_args += list(mock_args)
     bridge_port = free_udp_port()
     proxy = LinkProxy(f.base_port, bridge_port, f.base_port + 40)
     f.start_mock()
@@ -170,7 +171,9 @@ def test_pilot_takeover_stops_commanding_and_never_switches_back(
 @pytest.mark.parametrize("resume", [True, False])
 def test_link_loss_and_return(fleet_factory: list[Fleet], tmp_path: Path, resume: bool) -> None:
     extra = ("--resume",) if resume else ()
-    f, proxy = proxied(fleet_factory, tmp_path, "px4", *extra)
+    # COM_OBL_RC_ACT 5 (hold): the failsafe the bridge may resume from. (PX4's default, 0,
+    # descends to a landing without RC: resuming over POSCTL would override a pilot.)
+    f, proxy = proxied(fleet_factory, tmp_path, "px4", *extra, mock_args=("--failsafe", "hold"))
     try:
         assert f.gcs is not None
         wait_for(lambda: in_control(f, 1, "px4"), 40, "control")

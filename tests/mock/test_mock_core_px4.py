@@ -83,7 +83,7 @@ def test_offboard_in_flight_without_stream_acked_but_not_entered() -> None:
 
 @pytest.mark.parametrize("loss_s", [1.0, 2.5])
 def test_offboard_loss_after_com_of_loss_t_then_hold(loss_s: float) -> None:
-    sim = CoreSim()
+    sim = CoreSim(failsafe="hold")
     sim.send(sim.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", loss_s, 9))
     in_offboard(sim, (1.0, 0.0, 0.0))
     sim.run(sim.t + 2.0, stream=(1.0, 0.0, 0.0))
@@ -106,6 +106,24 @@ def test_offboard_loss_after_com_of_loss_t_then_hold(loss_s: float) -> None:
     n0 = sim.vehicle.state.north_m
     sim.run(sim.t + 5.0)
     assert abs(sim.vehicle.state.north_m - n0) < 1.5
+
+
+def test_offboard_loss_default_is_px4s_position_mode_which_descends_without_rc() -> None:
+    """PX4 v1.16's default (COM_OBL_RC_ACT 0) as the real SIH does it with no RC: POSCTL
+    shown, descends where it is, lands, disarms, then shows OFFBOARD (disarmed)."""
+    sim = CoreSim()
+    assert sim.vehicle.params["COM_OBL_RC_ACT"] == 0
+    in_offboard(sim, (2.0, 0.0, 0.0))
+    sim.run(sim.t + 1.0, stream=(2.0, 0.0, 0.0))
+    sim.run(sim.t + 1.5)
+    assert sim.vehicle.mode == "POSCTL" and sim.vehicle.armed
+    n0, alt0 = sim.vehicle.state.north_m, -sim.vehicle.state.down_m
+    sim.run(sim.t + 2.0)
+    assert -sim.vehicle.state.down_m < alt0 - 0.5  # descending
+    assert abs(sim.vehicle.state.north_m - n0) < 2.5  # stopping where it is
+    sim.run(sim.t + 60.0)
+    assert sim.vehicle.landed == LandedState.ON_GROUND and not sim.vehicle.armed
+    assert sim.heartbeat_mode() == "OFFBOARD"
 
 
 def test_offboard_loss_failsafe_land_lands_and_disarms() -> None:

@@ -193,7 +193,7 @@ def test_offboard_loss_and_trajectory_in_sim_time_at_speed_1_and_10(
         base = free_base_port(1)
         mock = mock_process(
             "--base-port", str(base), "--gcs-port", "0", "--speed", str(speed),
-            "--ekf-init-s", "0.5",
+            "--ekf-init-s", "0.5", "--failsafe", "hold",  # the stop point times the switch
         )  # fmt: skip
         runs[speed] = _fly_px4(base, speed, client_factory(base))
         mock.stop()
