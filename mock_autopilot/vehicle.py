@@ -449,7 +449,7 @@ class Vehicle(CommandHandlers, GcsProtocol):
         self._armed_s = now_s
         self._took_off = False
         self._touchdown_s = None
-        self._mode_after_disarm: str | None = None
+        self._mode_after_disarm = None
         self._say(SEV_INFO, "Armed")
 
     def _disarm(self, reason: str) -> None:

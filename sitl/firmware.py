@@ -125,6 +125,13 @@ PX4_SCALED_TIMEOUTS = {
 }
 
 
+def _copied_link(entry: Path) -> bool:
+    """A ``px4-<module>`` link that a copy turned into a small file saying ``px4``."""
+    if entry.is_symlink() or not entry.name.startswith("px4-") or entry.stat().st_size > 16:
+        return False
+    return entry.read_bytes().strip() == b"px4"
+
+
 def prepare_px4(build: Path, run_dir: Path) -> Path:
     """Lay out ``run_dir/px4-bin`` (PX4's commands, links repaired) and our
     ``px4-rc.mavlink`` in ``run_dir/px4-rc``; return the PATH prefix to use."""
@@ -137,13 +144,10 @@ def prepare_px4(build: Path, run_dir: Path) -> Path:
         dest = bin_dir / entry.name
         if dest.is_symlink() or dest.exists():
             continue
-        if entry.name == "px4" or entry.is_symlink() or os.access(entry, os.X_OK):
-            dest.symlink_to(entry.resolve() if entry.is_symlink() else entry)
-        elif entry.name.startswith("px4-") and entry.stat().st_size < 64:
-            # A link copied as a file holding its target's name ("px4").
-            dest.symlink_to(px4)
+        if _copied_link(entry):
+            dest.symlink_to(px4)  # a link copied as a file holding its target's name
         else:
-            dest.symlink_to(entry)
+            dest.symlink_to(entry.resolve())
     (rc_dir / "px4-rc.mavlink").write_text(PX4_RC_MAVLINK)
     return rc_dir
 
