@@ -31,17 +31,9 @@ PX4_LOCK = "/tmp/px4_lock-{}"
 MAX_INSTANCE = 240
 
 
-def udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def tcp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def port_free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
+    """True if ``port`` can be bound on 127.0.0.1 (UDP by default, or SOCK_STREAM)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
@@ -74,7 +66,7 @@ def find_ports(
         base = rng.randrange(20000, 60000 - PEER_PORT_OFFSET - 3 * n, 100)
         wanted = autopilot_ports(base, n)
         wanted += list(range(base + PEER_PORT_OFFSET, base + PEER_PORT_OFFSET + n))
-        if all(udp_free(p) for p in wanted):
+        if all(port_free(p) for p in wanted):
             return Ports(base=base, gcs=gcs_port, peer_base=base + PEER_PORT_OFFSET)
     raise BridgeError("no free block of UDP ports found on 127.0.0.1")
 
@@ -102,7 +94,7 @@ def px4_instance_free(instance: int) -> bool:
 
 def ardupilot_instance_free(instance: int) -> bool:
     serial0, _ = ardupilot_ports(instance)
-    return all(tcp_free(p) for p in range(serial0, serial0 + 4))
+    return all(port_free(p, socket.SOCK_STREAM) for p in range(serial0, serial0 + 4))
 
 
 def find_instances(sim: str, n: int, rng: random.Random | None = None) -> list[int]:

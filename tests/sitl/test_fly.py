@@ -3,29 +3,14 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from fly_helpers import nf_log_analyze, nf_sitl, no_process_mentions
 
 from bridge.flightlog.reader import read_log
 
 pytestmark = pytest.mark.slow
-
-
-def nf_sitl(*args: str, timeout: float = 150) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "sitl.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-
-
-def no_process_mentions(text: str) -> bool:
-    p = subprocess.run(["pgrep", "-f", text], capture_output=True, text=True)
-    return p.stdout.strip() == ""
 
 
 def test_fly_succeeds_and_the_log_gives_the_same_metrics(tmp_path: Path) -> None:
@@ -45,14 +30,7 @@ def test_fly_succeeds_and_the_log_gives_the_same_metrics(tmp_path: Path) -> None
     log = read_log(out)
     topics = {m.topic for m in log.messages}
     assert {"/vehicle/1/state", "/vehicle/2/state", "/vehicle/3/state", "/target/state"} <= topics
-    a = subprocess.run(
-        [sys.executable, "-m", "bridge.flightlog.cli", "analyze", str(out), "--json"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert a.returncode == 0, a.stderr
-    analyzed = json.loads(a.stdout)
+    analyzed = nf_log_analyze(out)
     for key in ("eta_d", "radial_error", "spacing_error_deg", "min_distance_m", "t_conv_s"):
         assert analyzed[key] == pytest.approx(summary[key], rel=1e-9, abs=1e-12), key
 

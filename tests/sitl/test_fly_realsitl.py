@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from fly_helpers import nf_log_analyze, nf_sitl, no_process_mentions
 
 from bridge.flightlog.reader import read_log
 from bridge.mavlink.autopilots import AUTOPILOTS
@@ -38,18 +37,6 @@ SPEED = {"px4": 4.0, "ardupilot": 8.0}
 END_ACTION = {"px4": "rtl", "ardupilot": "hold"}
 
 
-def nf_sitl(
-    *args: str, timeout: float = 240, env: dict[str, str] | None = None
-) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "sitl.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-    )
-
-
 @pytest.mark.realsitl
 @pytest.mark.slow
 @pytest.mark.xdist_group("realsitl")  # one real flight at a time (test_bridge_realsitl.py)
@@ -62,7 +49,7 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     out = tmp_path / "flight.mcap"
     p = nf_sitl(
         "fly", "--scenario", str(scenario), "--sim", sim, "--speed", f"{SPEED[sim]:g}",
-        "--duration", "90", "--json", "--out", str(out),
+        "--duration", "90", "--json", "--out", str(out), timeout=240,
     )  # fmt: skip
     assert p.returncode in (0, 1), p.stderr[-3000:]
     summary = json.loads(p.stdout)
@@ -74,8 +61,7 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     assert summary["eta_d"] >= 0.99 and summary["radial_error"] <= 0.03, summary
     assert 0.3 * SPEED[sim] < summary["achieved_speed"] <= 1.05 * SPEED[sim]
     # Every process was stopped: nothing mentions the run's folder any more.
-    pgrep = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
-    assert pgrep.stdout.strip() == ""
+    assert no_process_mentions(str(tmp_path))
 
     log = read_log(out)
     states = {m.topic for m in log.messages if m.topic.endswith("/state")}
@@ -86,14 +72,7 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     events = [m.data["message"] for m in log.messages if m.topic == "/events"]
     confirmed = [e for e in events if e == f"end action: HEARTBEAT shows {mode}"]
     assert len(confirmed) == 3, [e for e in events if "end action" in e]
-    a = subprocess.run(
-        [sys.executable, "-m", "bridge.flightlog.cli", "analyze", str(out), "--json"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert a.returncode == 0, a.stderr
-    analyzed = json.loads(a.stdout)
+    analyzed = nf_log_analyze(out)
     for key in ("eta_d", "radial_error", "spacing_error_deg", "min_distance_m"):
         assert analyzed[key] == pytest.approx(summary[key], rel=1e-9, abs=1e-12), key
 
