@@ -38,6 +38,7 @@ from bridge.flightlog.reader import read_log
 from bridge.flightlog.writer import FlightLogWriter
 from bridge.frames import MissionFrame
 from bridge.teamview import FlightTracker, Status
+from mock_autopilot.dynamics import PRESETS
 from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
 from sitl.gcs import GcsProtocol, tcp_feed
 from sitl.plan import FlightPlan, Ports, plan_flight
@@ -67,6 +68,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "NF_ARDUPILOT_SITL)",
     )
     p.add_argument("--personality", choices=("px4", "ardupilot"), help="mock autopilot kind")
+    p.add_argument(
+        "--dynamics",
+        choices=tuple(PRESETS),
+        help="the mock's vehicle model (scenario [sim] dynamics; default integrator, the "
+        "paper's q' = u; the others are fitted to the real firmware, docs/mock_autopilot.md)",
+    )
     p.add_argument("--speed", type=float, help="simulation speed factor (overrides)")
     p.add_argument("--duration", type=float, help="give up after this many simulated seconds")
     p.add_argument("--out", help="flight log path (default logs/<name>-<time>.mcap)")
@@ -222,6 +229,7 @@ def flight_mission(scenario: Scenario) -> dict[str, Any]:
         "n": scenario.n,
         "sim": scenario.sim.simulator,
         "personality": scenario.sim.personality,
+        "dynamics": scenario.sim.dynamics,
         "speed": scenario.sim.speed,
         "radius_m": cfg.radius_m,
         "collision_radius_m": cfg.collision_radius_m,
@@ -252,6 +260,7 @@ def summarize_flight(
         "n": scenario.n,
         "sim": scenario.sim.simulator,
         "personality": scenario.sim.personality,
+        "dynamics": scenario.sim.dynamics if scenario.sim.simulator == "mock" else None,
         "speed": scenario.sim.speed,
         **metrics,
         "success": bool(metrics["success"]) and outcome.criteria_held,
@@ -344,6 +353,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         duration_s=args.duration,
         personality=args.personality,
         simulator=getattr(args, "sim", None),
+        dynamics=getattr(args, "dynamics", None),
     )
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     log_path = Path(args.out) if args.out else Path("logs") / f"{scenario.name}-{stamp}.mcap"

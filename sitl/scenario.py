@@ -135,10 +135,13 @@ class Scenario:
         duration_s: float | None = None,
         personality: str | None = None,
         simulator: str | None = None,
+        dynamics: str | None = None,
     ) -> Scenario:
         sim = self.sim
         if simulator is not None:
             sim = replace(sim, simulator=simulator)
+        if dynamics is not None:
+            sim = replace(sim, dynamics=dynamics)
         if vehicles is not None:
             sim = replace(sim, vehicles=vehicles)
         if speed is not None:
