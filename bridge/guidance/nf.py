@@ -165,7 +165,17 @@ def speed_scheduled(direction: Array, goal_distance_m: Array, cfg: MissionConfig
     norm = np.linalg.norm(direction, axis=-1)
     speed = np.minimum(cfg.max_speed_m_s, goal_distance_m / cfg.tau_s)
     scale = np.where(norm > 0.0, speed / np.where(norm > 0.0, norm, 1.0), 0.0)
-    return np.asarray(-direction * scale[..., None])
+    u = -direction * scale[..., None]
+    tiny = norm < 1e-150
+    if np.any(tiny & np.any(direction != 0.0, axis=-1)):
+        # Components near 1e-160 (a pair at one point) square to denormals: the norm is
+        # then inexact or 0 and |u| exceeded v_max (hypothesis found it). Rescale first.
+        big = np.max(np.abs(direction), axis=-1, keepdims=True)
+        d = direction / np.where(big > 0.0, big, 1.0)
+        n = np.linalg.norm(d, axis=-1)
+        u_tiny = -d * np.where(n > 0.0, speed / np.where(n > 0.0, n, 1.0), 0.0)[..., None]
+        u = np.where(tiny[..., None], u_tiny, u)
+    return np.asarray(u)
 
 
 def team_field(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> NFField:
