@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +29,29 @@ Array = NDArray[np.float64]
 VelocityLaw = Callable[[Array, Array, MissionConfig], Array]
 
 METHODS = ("nf", "dnf", "fim")
+
+
+class Tracking(Protocol):
+    """A target the team does not know (``sitl.tracking``): the truth it is judged
+    against, and the velocities commanded when guidance flies on an estimate."""
+
+    def truth_ne_m(self, k: int) -> Array:
+        """The true target (R, 2) at step k."""
+        ...
+
+    def command(self, k: int, q_ne_m: Array, law: VelocityLaw, law_cfg: MissionConfig) -> Array:
+        """Measure, estimate and return the commanded velocities (R, N, 2) at step k."""
+        ...
+
+    def result(self) -> Any:
+        """Per-run records and series, once the run is over."""
+        ...
+
+
+class TrackingSpec(Protocol):
+    def start(self, seeds: Sequence[int], n: int, cfg: MissionConfig, t_s: Array) -> Tracking:
+        """A tracker for these runs; t_s (K + 1,) are the step times."""
+        ...
 
 
 def velocity_law(method: str, cfg: MissionConfig) -> tuple[VelocityLaw, MissionConfig]:
@@ -78,6 +101,7 @@ class BatchResult:
     eta_d_series: Array
     trajectories: Array | None
     t_record_s: Array | None
+    tracking: Any = None
 
     def records(self) -> list[dict[str, Any]]:
         """One JSON-ready record per run (the ``nf-sitl sweep --json`` contract)."""
@@ -87,6 +111,8 @@ class BatchResult:
             rec.update(m.as_dict())
             rec["target_north_east_m"] = [float(v) for v in self.target_ne_m]
             rec["final_north_east_m"] = [[float(a), float(b)] for a, b in self.final_ne_m[i]]
+            if self.tracking is not None:
+                rec.update(self.tracking.records[i])
             out.append(rec)
         return out
 
@@ -100,8 +126,10 @@ def simulate(
     dt_s: float = 0.05,
     record_every: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    tracking: TrackingSpec | None = None,
 ) -> BatchResult:
-    """Run every seed of one method and team size at once."""
+    """Run every seed of one method and team size at once. With ``tracking`` the
+    guidance flies on its estimate and every metric is about the true target."""
     if dt_s <= 0 or not np.isfinite(dt_s):
         raise ConfigError("dt", dt_s, "must be a positive number of seconds")
     if duration_s <= 0 or not np.isfinite(duration_s):
@@ -119,7 +147,10 @@ def simulate(
     mind = np.empty((runs, steps + 1))
     rec: list[Array] = []
     q = q0.copy()
+    trk = None if tracking is None else tracking.start(seeds, n, cfg, t)
     for k in range(steps + 1):
+        if trk is not None:
+            tgt = trk.truth_ne_m(k)
         eta[:, k] = eta_d(q, tgt, cfg)
         rad[:, k] = radial_error(q, tgt, cfg)
         mind[:, k] = min_pair_distance_m(q)
@@ -127,13 +158,13 @@ def simulate(
             rec.append(q.copy())
         if k == steps:
             break
-        q = q + dt_s * law(q, tgt, law_cfg)
+        q = q + dt_s * (law(q, tgt, law_cfg) if trk is None else trk.command(k, q, law, law_cfg))
         if progress is not None and k % 200 == 0:
             progress(k, steps)
     if progress is not None:
         progress(steps, steps)
     metrics = tuple(
-        summarize(t, eta[r], rad[r], mind[r], q0[r], q[r], target, cfg) for r in range(runs)
+        summarize(t, eta[r], rad[r], mind[r], q0[r], q[r], tgt[r], cfg) for r in range(runs)
     )
     traj = np.stack(rec, axis=1) if rec else None
     t_rec = t[::record_every] if record_every else None
@@ -148,6 +179,7 @@ def simulate(
         eta_d_series=eta,
         trajectories=traj,
         t_record_s=t_rec,
+        tracking=None if trk is None else trk.result(),
     )
 
 

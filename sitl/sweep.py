@@ -16,6 +16,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from bridge.guidance import MissionConfig
+from sitl import tracking
 from sitl.batch import BatchResult, parse_counts, parse_seeds, simulate
 
 
@@ -43,6 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--collision-radius", type=float, default=5.0, help="collision radius delta_1, m (5)"
     )
     p.add_argument("--max-speed", type=float, default=5.0, help="speed limit v_max, m/s (5)")
+    tracking.add_arguments(p)
 
 
 def summary_row(res: BatchResult) -> dict[str, Any]:
@@ -126,6 +128,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     )
     for n in counts:
         cfg.check_team(n)
+    spec = tracking.spec_from_args(args)
     rows = []
     show = not args.json and sys.stderr.isatty()
     with _progress(show) as bar:
@@ -137,12 +140,16 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                     if bar is not None:
                         bar.update(task, completed=k / steps)
 
-                res = simulate(method, n, seeds, cfg, args.duration, args.dt, progress=tick)
+                res = simulate(
+                    method, n, seeds, cfg, args.duration, args.dt, progress=tick, tracking=spec
+                )
                 if args.json:
                     for rec in res.records():
                         out.write(json.dumps(rec) + "\n")
                     out.flush()
-                rows.append(summary_row(res))
+                rows.append(summary_row(res) | tracking.summary(res))
     if not args.json:
         render_table(rows, Console(file=out, width=160))
+        if spec is not None:
+            tracking.render_table(rows, Console(file=out, width=160))
     return 0
