@@ -9,7 +9,9 @@ no sockets, clocks, asyncio or MAVLink. Time is an argument everywhere.
 """
 
 from bridge.estimation.ekf import (
+    ConstantAcceleration,
     ConstantVelocity,
+    CoordinatedTurn,
     MotionModel,
     StaticTarget,
     TargetEstimate,
@@ -24,7 +26,9 @@ from bridge.estimation.ranging import RangeSet, slant_fim, slant_range_m
 
 __all__ = [
     "Bound",
+    "ConstantAcceleration",
     "ConstantVelocity",
+    "CoordinatedTurn",
     "MotionModel",
     "RangeSet",
     "StaticTarget",

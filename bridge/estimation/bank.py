@@ -110,7 +110,7 @@ def bank_update(bank: Bank, ranges: RangeSet, cfg: MissionConfig) -> Bank:
         range_m=ranges.range_m[..., None, :],
         variance_m2=ranges.variance_m2[..., None, :],
     )
-    comp, loglik = update_with_likelihood(bank.comp, per_comp, cfg)
+    comp, loglik, _ = update_with_likelihood(bank.comp, per_comp, cfg)
     log_w = bank.log_w + loglik
     log_w = log_w - np.logaddexp.reduce(log_w, axis=-1, keepdims=True)
     return Bank(log_w=log_w, comp=comp)
@@ -139,3 +139,27 @@ def decided(bank: Bank) -> NDArray[np.bool_]:
 def collapse(bank: Bank) -> TargetEstimate:
     """The single EKF that replaces a decided bank."""
     return moment_match(bank)
+
+
+def reseed(
+    est: TargetEstimate,
+    lost: NDArray[np.bool_],
+    sigma_m: float,
+    model: MotionModel,
+    velocity_sigma_m_s: float = 3.0,
+    rings: int = 3,
+) -> Bank:
+    """A bank again: where ``lost`` (...), a fresh prior N(x_hat, sigma^2 I) split as in
+    ``bank_from_prior``; elsewhere K copies of the estimate, equal weights, which behave
+    exactly as the single EKF and count as decided."""
+    fresh = bank_from_prior(
+        est.position_ne_m, sigma_m, est.t_s, model, velocity_sigma_m_s, rings=rings
+    )
+    k = fresh.log_w.shape[-1]
+    keep_mean = np.broadcast_to(est.mean[..., None, :], fresh.comp.mean.shape)
+    keep_cov = np.broadcast_to(est.cov[..., None, :, :], fresh.comp.cov.shape)
+    sel = lost[..., None]
+    mean = np.where(sel[..., None], fresh.comp.mean, keep_mean)
+    cov = np.where(sel[..., None, None], fresh.comp.cov, keep_cov)
+    log_w = np.where(sel, fresh.log_w, -np.log(k))
+    return Bank(log_w=log_w, comp=TargetEstimate(t_s=est.t_s, mean=mean, cov=cov))

@@ -69,18 +69,29 @@ class StaleMeasurement(EstimationError, ValueError):
 
 
 class MotionModel(Protocol):
-    """A linear motion model x(t + dt) = F x(t) + w, w ~ N(0, Q)."""
+    """A motion model x(t + dt) = f(x(t)) + w, w ~ N(0, Q)."""
 
     @property
     def dim(self) -> int: ...
 
-    def transition(self, dt_s: float) -> tuple[Array, Array]:
-        """(F, Q) for a step of dt_s seconds, each (dim, dim)."""
+    def propagate(self, mean: Array, dt_s: float) -> tuple[Array, Array, Array]:
+        """(f(mean) (..., dim), its Jacobian F (..., dim, dim) or (dim, dim), Q (dim, dim))."""
         ...
 
 
+class _Linear:
+    """propagate() of a linear model from its transition(dt) = (F, Q)."""
+
+    def transition(self, dt_s: float) -> tuple[Array, Array]:
+        raise NotImplementedError
+
+    def propagate(self, mean: Array, dt_s: float) -> tuple[Array, Array, Array]:
+        f, q = self.transition(dt_s)
+        return np.asarray(mean @ f.T), f, q
+
+
 @dataclass(frozen=True)
-class StaticTarget:
+class StaticTarget(_Linear):
     """The paper's fixed target: state (north_m, east_m), F = I, Q = 0."""
 
     @property
@@ -92,7 +103,7 @@ class StaticTarget:
 
 
 @dataclass(frozen=True)
-class ConstantVelocity:
+class ConstantVelocity(_Linear):
     """Nearly constant velocity: state (north_m, east_m, vn_m_s, ve_m_s), white
     acceleration of spectral density ``accel_psd_m2_s3``."""
 
@@ -114,6 +125,94 @@ class ConstantVelocity:
             [[dt_s**3 / 3.0 * i2, dt_s**2 / 2.0 * i2], [dt_s**2 / 2.0 * i2, dt_s * i2]]
         )
         return f, qm
+
+
+@dataclass(frozen=True)
+class ConstantAcceleration(_Linear):
+    """Nearly constant acceleration: state (north_m, east_m, vn_m_s, ve_m_s, an_m_s2,
+    ae_m_s2), white jerk of spectral density ``jerk_psd_m2_s5``. A target turning at a
+    constant rate has a rotating acceleration; its jerk (speed x rate^2) is small, so this
+    model follows a turn that a constant-velocity model lags behind."""
+
+    jerk_psd_m2_s5: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.jerk_psd_m2_s5) or self.jerk_psd_m2_s5 < 0:
+            raise ConfigError("jerk_psd_m2_s5", self.jerk_psd_m2_s5, "must be >= 0")
+
+    @property
+    def dim(self) -> int:
+        return 6
+
+    def transition(self, dt_s: float) -> tuple[Array, Array]:
+        t = dt_s
+        f1 = np.array([[1.0, t, t**2 / 2.0], [0.0, 1.0, t], [0.0, 0.0, 1.0]])
+        q1 = self.jerk_psd_m2_s5 * np.array(
+            [
+                [t**5 / 20.0, t**4 / 8.0, t**3 / 6.0],
+                [t**4 / 8.0, t**3 / 3.0, t**2 / 2.0],
+                [t**3 / 6.0, t**2 / 2.0, t],
+            ]
+        )
+        i2 = np.eye(2)
+        return np.asarray(np.kron(f1, i2), dtype=np.float64), np.asarray(
+            np.kron(q1, i2), dtype=np.float64
+        )
+
+
+@dataclass(frozen=True)
+class CoordinatedTurn:
+    """Nearly coordinated turn: state (north_m, east_m, vn_m_s, ve_m_s, turn_rad_s), the
+    velocity turning at a constant rate (positive: north towards east), white acceleration
+    of density ``accel_psd_m2_s3`` on the velocity and white noise of density
+    ``turn_psd_rad2_s3`` on the rate. With theta = omega dt:
+
+        v <- R(theta) v,   p <- p + dt [[s, -c], [c, s]] v,
+        s = sin(theta) / theta,  c = (1 - cos(theta)) / theta   (-> 1 and 0 as theta -> 0)
+
+    The Jacobian is taken by central differences (tested against the analytic one)."""
+
+    accel_psd_m2_s3: float = 1e-4
+    turn_psd_rad2_s3: float = 1e-8
+
+    def __post_init__(self) -> None:
+        for name in ("accel_psd_m2_s3", "turn_psd_rad2_s3"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v < 0:
+                raise ConfigError(name, v, "must be >= 0")
+
+    @property
+    def dim(self) -> int:
+        return 5
+
+    def _f(self, x: Array, dt_s: float) -> Array:
+        vn, ve, w = x[..., 2], x[..., 3], x[..., 4]
+        th = w * dt_s
+        sn = np.sinc(th / np.pi)
+        cs = 0.5 * th * np.sinc(th / (2.0 * np.pi)) ** 2
+        ct, st = np.cos(th), np.sin(th)
+        out = np.empty_like(x)
+        out[..., 0] = x[..., 0] + dt_s * (sn * vn - cs * ve)
+        out[..., 1] = x[..., 1] + dt_s * (cs * vn + sn * ve)
+        out[..., 2] = ct * vn - st * ve
+        out[..., 3] = st * vn + ct * ve
+        out[..., 4] = w
+        return out
+
+    def propagate(self, mean: Array, dt_s: float) -> tuple[Array, Array, Array]:
+        x = np.asarray(mean, dtype=np.float64)
+        steps = np.array([1e-4, 1e-4, 1e-4, 1e-4, 1e-7])
+        cols = []
+        for i in range(5):
+            d = np.zeros(5)
+            d[i] = steps[i]
+            cols.append((self._f(x + d, dt_s) - self._f(x - d, dt_s)) / (2.0 * steps[i]))
+        jac = np.stack(cols, axis=-1)
+        _, qcv = ConstantVelocity(self.accel_psd_m2_s3).transition(dt_s)
+        q = np.zeros((5, 5))
+        q[:4, :4] = qcv
+        q[4, 4] = self.turn_psd_rad2_s3 * dt_s
+        return self._f(x, dt_s), jac, q
 
 
 @dataclass(frozen=True)
@@ -146,15 +245,20 @@ def from_prior(
     t_s: float,
     model: MotionModel,
     velocity_sigma_m_s: float = 3.0,
+    accel_sigma_m_s2: float = 0.3,
+    turn_sigma_rad_s: float = 0.1,
 ) -> TargetEstimate:
-    """The prior: position N(mean, sigma^2 I); for a moving model velocity N(0, sv^2 I)."""
+    """The prior: position N(mean, sigma^2 I); for a moving model velocity N(0, sv^2 I)
+    (and acceleration N(0, sa^2 I), or turn rate N(0, sw^2))."""
     if not np.isfinite(sigma_m) or sigma_m <= 0:
         raise ConfigError("target_prior_sigma_m", sigma_m, "must be > 0")
     if model.dim == 4 and (not np.isfinite(velocity_sigma_m_s) or velocity_sigma_m_s <= 0):
         raise ConfigError("velocity_prior_sigma_m_s", velocity_sigma_m_s, "must be > 0")
     pos = np.asarray(mean_ne_m, dtype=np.float64)
     lead = pos.shape[:-1]
-    var = [sigma_m**2] * 2 + [velocity_sigma_m_s**2] * (model.dim - 2)
+    var = [sigma_m**2] * 2 + [velocity_sigma_m_s**2] * 2
+    var += [accel_sigma_m_s2**2] * 2 if model.dim == 6 else [turn_sigma_rad_s**2]
+    var = var[: model.dim]
     mean = np.concatenate([pos, np.zeros((*lead, model.dim - 2))], axis=-1)
     cov = np.broadcast_to(np.diag(var), (*lead, model.dim, model.dim)).copy()
     return TargetEstimate(t_s=float(t_s), mean=mean, cov=cov)
@@ -167,9 +271,8 @@ def predict(est: TargetEstimate, t_s: float, model: MotionModel) -> TargetEstima
         raise StaleMeasurement(float(t_s), est.t_s)
     if dt <= TIME_TOLERANCE_S:
         return est
-    f, q = model.transition(dt)
-    mean = est.mean @ f.T
-    cov = f @ est.cov @ f.T + q
+    mean, f, q = model.propagate(est.mean, dt)
+    cov = f @ est.cov @ np.swapaxes(f, -1, -2) + q
     return TargetEstimate(t_s=float(t_s), mean=mean, cov=0.5 * (cov + np.swapaxes(cov, -1, -2)))
 
 
@@ -203,12 +306,15 @@ def update(est: TargetEstimate, ranges: RangeSet, cfg: MissionConfig) -> TargetE
 
 def update_with_likelihood(
     est: TargetEstimate, ranges: RangeSet, cfg: MissionConfig
-) -> tuple[TargetEstimate, Array]:
-    """``update`` and the log-likelihood (...) of the measurements under the prediction,
-    log N(z; E[h], S), S = H P H^T + diag(R), by Woodbury: nu^T S^-1 nu = sum nu^2 / R -
-    b^T P+ b (b the score) and log det S = sum log R + log det P - log det P+."""
+) -> tuple[TargetEstimate, Array, Array]:
+    """``update``, the log-likelihood (...) of the measurements under the prediction,
+    log N(z; E[h], S), S = H P H^T + diag(R), and the normalised innovation squared
+    nu^T S^-1 nu (chi-square with M degrees of freedom for a consistent filter). By
+    Woodbury: nu^T S^-1 nu = sum nu^2 / R - b^T P+ b (b the score) and
+    log det S = sum log R + log det P - log det P+."""
     if ranges.t_s.size == 0:
-        return est, np.zeros(est.mean.shape[:-1])
+        zero = np.zeros(est.mean.shape[:-1])
+        return est, zero, zero
     if np.any(np.abs(ranges.t_s - est.t_s) > TIME_TOLERANCE_S):
         bad = float(ranges.t_s[np.argmax(np.abs(ranges.t_s - est.t_s))])
         raise EstimationError(
@@ -229,7 +335,7 @@ def update_with_likelihood(
     logdet = np.sum(np.log(r), axis=-1) + np.linalg.slogdet(est.cov)[1] - np.linalg.slogdet(cov)[1]
     m = nu.shape[-1]
     loglik = -0.5 * (quad + logdet + m * np.log(2.0 * np.pi))
-    return TargetEstimate(t_s=est.t_s, mean=mean, cov=cov), np.asarray(loglik)
+    return TargetEstimate(t_s=est.t_s, mean=mean, cov=cov), np.asarray(loglik), np.asarray(quad)
 
 
 def fuse(

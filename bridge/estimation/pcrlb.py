@@ -4,7 +4,7 @@ The bound is carried as an information matrix J (..., S, S) in the filter's stat
 and with its motion model (``ekf.MotionModel``):
 
     J_0     = P_0^-1                                     (the prior's information)
-    J^-     = (Q + F J^-1 F^T)^-1                         (prediction; linear model)
+    J^-     = (Q + F J^-1 F^T)^-1      (prediction; F the Jacobian at the true state)
     J       = J^- + sum_i [F_i, 0; 0, 0]                  (each fused measurement)
 
 F_i is eq. 7's FIM of the measurement in the slant geometry (``ranging.slant_fim``,
@@ -54,17 +54,21 @@ def bound_from_prior(prior: TargetEstimate) -> Bound:
     return Bound(t_s=prior.t_s, info=np.asarray(np.linalg.inv(prior.cov), dtype=np.float64))
 
 
-def bound_predict(bound: Bound, t_s: float, model: MotionModel) -> Bound:
-    """J^- = (Q + F J^-1 F^T)^-1; unchanged for a static model or dt = 0."""
+def bound_predict(
+    bound: Bound, t_s: float, model: MotionModel, truth: Array | None = None
+) -> Bound:
+    """J^- = (Q + F J^-1 F^T)^-1, F the model's Jacobian at the TRUE state ``truth``
+    (..., S) (needed only for a nonlinear model); unchanged for a static model or dt = 0."""
     dt = float(t_s) - bound.t_s
     if dt < -1e-9:
         raise StaleMeasurement(float(t_s), bound.t_s)
     if dt <= 1e-9:
         return bound
-    f, q = model.transition(dt)
-    if not np.any(q) and np.array_equal(f, np.eye(f.shape[0])):
+    state = np.zeros(model.dim) if truth is None else truth
+    _, f, q = model.propagate(state, dt)
+    if not np.any(q) and f.ndim == 2 and np.array_equal(f, np.eye(f.shape[0])):
         return Bound(t_s=float(t_s), info=bound.info)
-    c = f @ bound.covariance() @ f.T + q
+    c = f @ bound.covariance() @ np.swapaxes(f, -1, -2) + q
     return Bound(
         t_s=float(t_s),
         info=np.asarray(np.linalg.inv(0.5 * (c + np.swapaxes(c, -1, -2))), dtype=np.float64),

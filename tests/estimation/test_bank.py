@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bridge.estimation import RangeSet, StaticTarget
+from bridge.estimation import RangeSet, StaticTarget, from_prior
 from bridge.estimation.bank import (
     bank_from_prior,
     bank_predict,
@@ -13,6 +13,7 @@ from bridge.estimation.bank import (
     decided,
     hex_offsets,
     moment_match,
+    reseed,
 )
 from bridge.estimation.ranging import slant_range_m
 from bridge.guidance import MissionConfig
@@ -57,3 +58,17 @@ def test_bank_keeps_both_mirror_points_until_the_line_is_left() -> None:
             assert abs(mid.position_ne_m[1]) < 15.0 and mid.cov_ne_m2[1, 1] > 100.0
     assert np.linalg.norm(moment_match(bank).position_ne_m - truth) < 1.0
     assert bool(decided(bank))
+
+
+def test_reseed_restarts_only_the_lost_runs() -> None:
+    model = StaticTarget()
+    est = from_prior(np.array([[1.0, 2.0], [30.0, -4.0]]), 0.5, 3.0, model)
+    bank = reseed(est, np.array([False, True]), 30.0, model)
+    assert bank.comp.mean.shape == (2, 37, 2) and bank.t_s == 3.0
+    # Run 0 keeps its estimate in every slot (it behaves as the single EKF, decided);
+    # run 1 is a fresh prior of 30 m around its estimate (undecided).
+    np.testing.assert_allclose(moment_match(bank).mean[0], [1.0, 2.0])
+    np.testing.assert_allclose(moment_match(bank).cov[0], est.cov[0], atol=1e-12)
+    np.testing.assert_allclose(moment_match(bank).mean[1], [30.0, -4.0], atol=1e-9)
+    assert moment_match(bank).cov[1, 0, 0] > 800.0
+    np.testing.assert_array_equal(decided(bank), [True, False])

@@ -13,6 +13,7 @@ from hypothesis.extra.numpy import arrays
 
 from bridge.estimation import (
     ConstantVelocity,
+    CoordinatedTurn,
     RangeSet,
     StaticTarget,
     from_prior,
@@ -118,7 +119,8 @@ def test_log_likelihood_is_the_gaussian_of_the_innovation() -> None:
     direct = -0.5 * (
         nu @ np.linalg.solve(s, nu) + np.linalg.slogdet(s)[1] + 3 * math.log(2 * math.pi)
     )
-    _, ll = update_with_likelihood(est, ranges_at(0.0, ned, z), CFG)
+    _, ll, nis = update_with_likelihood(est, ranges_at(0.0, ned, z), CFG)
+    assert float(nis) == pytest.approx(float(nu @ np.linalg.solve(s, nu)), rel=1e-10)
     assert float(ll) == pytest.approx(direct, rel=1e-10)
 
 
@@ -159,3 +161,49 @@ def test_fuse_processes_times_in_order_and_refuses_stale_measurements() -> None:
 def test_nees_of_a_known_error() -> None:
     est = from_prior(np.zeros(2), 2.0, 0.0, StaticTarget())
     assert float(nees(est, np.array([2.0, 2.0]))) == pytest.approx(2.0)
+
+
+def test_coordinated_turn_follows_a_turning_target_exactly() -> None:
+    # A target at 2 m/s turning at 3 deg/s: the model's prediction of the true state lands
+    # on the true path (sitl.tracking.truth_path), and at zero rate it is the CV model.
+    from sitl.tracking import truth_path
+
+    model = CoordinatedTurn(0.0, 0.0)
+    w = math.radians(3.0)
+    x0, psi0 = np.array([[5.0, -2.0]]), np.array([0.7])
+    p0, v0 = truth_path(x0, psi0, 2.0, w, 0.0)
+    state = np.concatenate([p0, v0, [[w]]], axis=-1)
+    for _ in range(50):
+        state, _, _ = model.propagate(state, 0.1)
+    p, v = truth_path(x0, psi0, 2.0, w, 5.0)
+    np.testing.assert_allclose(state[0, :2], p[0], atol=1e-9)
+    np.testing.assert_allclose(state[0, 2:4], v[0], atol=1e-12)
+    cv = ConstantVelocity(0.0).transition(0.3)[0]
+    flat = np.array([1.0, 2.0, 3.0, -1.0, 0.0])
+    mean, jac, _ = model.propagate(flat, 0.3)
+    np.testing.assert_allclose(mean[:4], cv @ flat[:4], atol=1e-12)
+    np.testing.assert_allclose(jac[:4, :4], cv, atol=1e-7)
+    # d(position)/d(rate) at zero rate is dt^2 / 2 times the velocity turned by 90 deg.
+    np.testing.assert_allclose(jac[:2, 4], 0.045 * np.array([1.0, 3.0]), rtol=1e-4)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    arrays(np.float64, (5,), elements=st.floats(-5.0, 5.0)),
+    st.floats(-0.3, 0.3),
+    st.floats(0.01, 1.0),
+)
+def test_coordinated_turn_jacobian_matches_finer_differences(
+    x: np.ndarray, w: float, dt: float
+) -> None:
+    x = x.copy()
+    x[4] = w
+    model = CoordinatedTurn()
+    _, jac, q = model.propagate(x, dt)
+    eps = 1e-6
+    for i in range(5):
+        d = np.zeros(5)
+        d[i] = eps
+        col = (model.propagate(x + d, dt)[0] - model.propagate(x - d, dt)[0]) / (2 * eps)
+        np.testing.assert_allclose(jac[:, i], col, atol=1e-6)
+    assert np.all(np.linalg.eigvalsh(q) >= -1e-18)
