@@ -8,8 +8,10 @@ tracking=spec)`` (``sitl.batch``) then runs, for every seed at once:
   with ``random_direction``);
 - sensing: every vehicle measures its slant range at ``range_rate_hz`` from
   ``altitude_m`` (``bridge.estimation.ranging``), noise from the seed's own stream;
-- estimation: one EKF per run fusing every vehicle's ranges (``bridge.estimation.ekf``),
-  initialised from the prior, and the PCRLB along the flown path (``pcrlb``);
+- estimation: per run, a bank of EKFs from the prior (``bridge.estimation.bank``) until
+  the ranges decide, then one EKF (``ekf``) fusing every vehicle's ranges, re-seeded as a
+  bank if the ranges disagree with it for a second; a moving target gets the
+  coordinated-turn model by default; and the PCRLB along the flown path (``pcrlb``);
 - guidance on the estimate only: the law gets x_hat (predicted to the step time), and for
   a moving target the estimated velocity is fed forward, u = sat_vmax(law(q, x_hat) + v_hat).
 
@@ -31,7 +33,9 @@ from numpy.typing import NDArray
 
 from bridge.errors import ConfigError
 from bridge.estimation import (
+    ConstantAcceleration,
     ConstantVelocity,
+    CoordinatedTurn,
     MotionModel,
     StaticTarget,
     TargetEstimate,
@@ -41,7 +45,6 @@ from bridge.estimation import (
     from_prior,
     nees,
     predict,
-    update,
 )
 from bridge.estimation.bank import (
     Bank,
@@ -51,7 +54,9 @@ from bridge.estimation.bank import (
     collapse,
     decided,
     moment_match,
+    reseed,
 )
+from bridge.estimation.ekf import update_with_likelihood
 from bridge.estimation.ranging import simulate_ranges
 from bridge.guidance.config import MissionConfig
 from bridge.guidance.fisher import eta_d
@@ -70,6 +75,12 @@ Array = NDArray[np.float64]
 # independent of the start positions (default_rng(s)) and of the batch's composition.
 _TRUTH_STREAM = 0x7A
 _NOISE_STREAM = 0x5E
+
+# Track loss: the normalised innovation squared per measurement above LOST_NIS_PER_RANGE
+# at LOST_EPOCHS consecutive measurement instants (a consistent filter: chi-square(M) / M,
+# above 4 with probability 2 % for M = 2 and far less for more; 10 in a row, never).
+LOST_NIS_PER_RANGE = 4.0
+LOST_EPOCHS = 10
 
 # The error threshold of the paper's-premise experiment (target 2 of issue 10).
 ERROR_THRESHOLD_M = 1.0
@@ -94,6 +105,9 @@ class TargetMotion:
         return self.speed_m_s > 0.0
 
 
+MOTION_MODELS = ("cv", "ca", "ct")
+
+
 @dataclass(frozen=True)
 class EstimateSpec:
     """Options of ``--estimate``. A moving target gets the constant-velocity filter."""
@@ -103,9 +117,12 @@ class EstimateSpec:
     range_rate_hz: float = 10.0
     altitude_m: float = 20.0
     motion: TargetMotion = field(default_factory=TargetMotion)
-    accel_psd_m2_s3: float = 1e-3
+    accel_psd_m2_s3: float = 1e-4
     velocity_prior_sigma_m_s: float = 3.0
     bank_rings: int = 3
+    motion_model: str = "ct"
+    jerk_psd_m2_s5: float = 1e-4
+    turn_psd_rad2_s3: float = 1e-8
 
     def __post_init__(self) -> None:
         for name in ("prior_sigma_m", "range_rate_hz", "velocity_prior_sigma_m_s"):
@@ -114,12 +131,21 @@ class EstimateSpec:
                 raise ConfigError(name, v, "must be > 0")
         if not math.isfinite(self.altitude_m) or self.altitude_m < 0:
             raise ConfigError("altitude_m", self.altitude_m, "must be >= 0")
+        if self.motion_model not in MOTION_MODELS:
+            raise ConfigError(
+                "motion_model", self.motion_model, f"choose one of {', '.join(MOTION_MODELS)}"
+            )
         if not math.isfinite(self.motion.turn_rate_rad_s):
             raise ConfigError("turn_rate", self.motion.turn_rate_rad_s, "must be finite")
 
     def model(self) -> MotionModel:
-        if self.motion.moving:
-            return ConstantVelocity(self.accel_psd_m2_s3)
+        if not self.motion.moving:
+            return StaticTarget()
+        if self.motion_model == "ca":
+            return ConstantAcceleration(self.jerk_psd_m2_s5)
+        if self.motion_model == "ct":
+            return CoordinatedTurn(self.accel_psd_m2_s3, self.turn_psd_rad2_s3)
+        return ConstantVelocity(self.accel_psd_m2_s3)
         return StaticTarget()
 
     def start(self, seeds: Sequence[int], n: int, cfg: MissionConfig, t_s: Array) -> Tracker:
@@ -214,6 +240,8 @@ class Tracker:
             )
             self.est = moment_match(self.bank)
         self.t_decided_s: float | None = None if self.bank is not None else float(t_s[0])
+        self.alarm = np.zeros(runs, dtype=int)
+        self.reseeds = np.zeros(runs, dtype=int)
         self.q0: Array | None = None
         self.min_d = np.full(runs, np.inf)
         self._t: list[float] = []
@@ -225,6 +253,18 @@ class Tracker:
     def _truth(self, t_s: float) -> tuple[Array, Array]:
         m = self.spec.motion
         return truth_path(self.x0, self.heading0, m.speed_m_s, m.turn_rate_rad_s, t_s)
+
+    def _truth_state(self, t_s: float) -> Array:
+        """The true state in the filter's layout (the PCRLB's linearisation point)."""
+        pos, vel = self._truth(t_s)
+        w = self.spec.motion.turn_rate_rad_s
+        extra = {
+            2: [],
+            4: [vel],
+            5: [vel, np.full((pos.shape[0], 1), w)],
+            6: [vel, w * np.stack([-vel[:, 1], vel[:, 0]], axis=-1)],
+        }[self.model.dim]
+        return np.concatenate([pos, *extra], axis=-1)
 
     def truth_ne_m(self, k: int) -> Array:
         return self._truth(float(self.t[k]))[0]
@@ -257,8 +297,26 @@ class Tracker:
             else:
                 self.est = moment_match(self.bank)
         else:
-            self.est = update(predict(self.est, t, self.model), z, self.cfg)
-        self.bound = bound_update(bound_predict(self.bound, t, self.model), ned, truth, self.cfg)
+            self.est, _, nis = update_with_likelihood(predict(self.est, t, self.model), z, self.cfg)
+            self.alarm = np.where(nis > LOST_NIS_PER_RANGE * self.n, self.alarm + 1, 0)
+            lost = self.alarm >= LOST_EPOCHS
+            if np.any(lost):
+                # The ranges have disagreed with the estimate for a second: start a bank
+                # again from a fresh prior around it, and let the measurements decide.
+                self.bank = reseed(
+                    self.est,
+                    lost,
+                    self.spec.prior_sigma_m,
+                    self.model,
+                    self.spec.velocity_prior_sigma_m_s,
+                    rings=max(self.spec.bank_rings, 1),
+                )
+                self.est = moment_match(self.bank)
+                self.reseeds += lost
+                self.alarm[lost] = 0
+        self.bound = bound_update(
+            bound_predict(self.bound, t, self.model, self._truth_state(t)), ned, truth, self.cfg
+        )
         self._t.append(t)
         self._err.append(np.linalg.norm(self.est.position_ne_m - truth, axis=-1))
         self._pcrlb.append(self.bound.position_bound_m())
@@ -281,7 +339,9 @@ class Tracker:
         est = predict(self.est, t_end, self.model)
         final_err = np.linalg.norm(est.position_ne_m - truth_end, axis=-1)
         final_nees = nees(est, truth_end)
-        final_bound = bound_predict(self.bound, t_end, self.model).position_bound_m()
+        final_bound = bound_predict(
+            self.bound, t_end, self.model, self._truth_state(t_end)
+        ).position_bound_m()
         records = []
         for r in range(err.shape[0]):
             rec: dict[str, Any] = {
@@ -293,6 +353,7 @@ class Tracker:
                 "target_estimate_velocity_ne_m_s": [float(v) for v in est.velocity_ne_m_s[r]],
                 "t_error_below_1m_s": settle_time_s(t, err[r] < ERROR_THRESHOLD_M),
                 "target_error_300s_m": value_at(t, err[r], ERROR_AT_S),
+                "reseeds": int(self.reseeds[r]),
             }
             rec.update(after_convergence(t, err[r], bnd[r], met[r]))
             if self.spec.motion.moving and self.q0 is not None:
@@ -320,8 +381,10 @@ def settle_time_s(t_s: Array, ok: NDArray[np.bool_]) -> float | None:
 
 
 def value_at(t_s: Array, series: Array, at_s: float) -> float | None:
-    """The series at the last sample not after ``at_s``; None if the run was shorter."""
-    if t_s[-1] < at_s - 1e-9:
+    """The series at the last sample not after ``at_s``; None if the run ended more than
+    one sample interval before it."""
+    step = float(t_s[1] - t_s[0]) if t_s.size > 1 else 0.0
+    if t_s[-1] < at_s - step - 1e-9:
         return None
     return float(series[np.searchsorted(t_s, at_s + 1e-9) - 1])
 
@@ -389,11 +452,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--range-rate-hz", type=float, default=10.0, help="range rate, Hz (10)")
     g.add_argument("--altitude", type=float, default=20.0, help="flight altitude, m (20)")
     g.add_argument(
+        "--target-model",
+        choices=MOTION_MODELS,
+        default=EstimateSpec.motion_model,
+        help="moving target: the filter's motion model, constant velocity, constant "
+        f"acceleration or coordinated turn ({EstimateSpec.motion_model})",
+    )
+    g.add_argument(
         "--accel-psd",
         type=float,
         default=EstimateSpec.accel_psd_m2_s3,
         metavar="M2_S3",
-        help=f"moving target: the filter's process noise q ({EstimateSpec.accel_psd_m2_s3:g})",
+        help=f"cv/ct: the filter's white-acceleration density q ({EstimateSpec.accel_psd_m2_s3:g})",
     )
 
 
@@ -425,6 +495,7 @@ def spec_from_args(args: argparse.Namespace) -> EstimateSpec | None:
         altitude_m=args.altitude,
         motion=motion,
         accel_psd_m2_s3=args.accel_psd,
+        motion_model=args.target_model,
     )
 
 

@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bridge.guidance import MissionConfig
 from sitl.batch import simulate
+from sitl.estimate_report import BEGIN, END, write_section
 from sitl.tracking import EstimateSpec, TargetMotion, settle_time_s, truth_path, value_at
 
 CFG = MissionConfig()
@@ -110,3 +112,27 @@ def test_settle_time_and_value_at() -> None:
     assert settle_time_s(t, np.array([1, 1, 1, 1, 1, 0], bool)) is None
     assert value_at(t, t * 10, 3.5) == 30.0
     assert value_at(t, t, 9.0) is None
+
+
+def test_report_section_replaces_only_its_own_block(tmp_path: Path) -> None:
+    md = tmp_path / "results.md"
+    md.write_text("# Results\n\ntable\n")
+    write_section(md, f"{BEGIN}\nfirst\n{END}\n")
+    write_section(md, f"{BEGIN}\nsecond\n{END}\n")
+    text = md.read_text()
+    assert text.startswith("# Results\n\ntable\n") and "second" in text and "first" not in text
+
+
+def test_a_lost_track_is_reseeded_and_recovers() -> None:
+    # Seed 5, N = 3, 3 m/s, a constant-velocity filter with little process noise: after
+    # its bank collapses, two vehicles on the circle and one far away let the estimate
+    # slide onto a moving mirror point and the team chased it (171 m off at worst). The
+    # ranges' innovations flag the loss; a fresh bank around the estimate recovers.
+    spec = EstimateSpec(
+        motion=TargetMotion((3.0, 0.0), 0.0, True), motion_model="cv", accel_psd_m2_s3=1e-4
+    )
+    res = simulate("nf", 3, [5], CFG, 120.0, 0.05, tracking=spec)
+    r = res.records()[0]
+    assert r["reseeds"] >= 1
+    assert res.tracking is not None and res.tracking.error_m[0].max() > 20.0
+    assert r["target_error_m"] < 0.5 and r["success"] is True
