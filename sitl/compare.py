@@ -24,6 +24,7 @@ import numpy as np
 
 from bridge.guidance import MissionConfig
 from sitl.batch import BatchResult, parse_counts, parse_seeds, simulate
+from sitl.estimate_report import BEGIN as ESTIMATE_BEGIN
 from sitl.sweep import summary_row
 
 LABELS = {
@@ -133,6 +134,10 @@ def main(argv: list[str] | None = None) -> int:
         + markdown_table(cmp_rows)
         + "\n![comparison](figures/comparison.png)\n"
     )
+    old = out / "results.md"
+    if old.exists() and ESTIMATE_BEGIN in old.read_text():
+        # Keep the target-estimate section that sitl.estimate_report writes.
+        text += "\n" + ESTIMATE_BEGIN + old.read_text().split(ESTIMATE_BEGIN, 1)[1]
     (out / "results.md").write_text(text)
     print(text)
     return 0
