@@ -6,7 +6,7 @@ Target 1: fixed target, truth from a 30 m prior, N in {2,3,4,5,8,12}, 600 s.
 Target 2: the paper's premise, NF vs B0 (dnf) vs B1 (fim), N in {3,5,8}, 300 s: the time
 until the target error stays below 1 m and the error at 300 s; docs/figures/estimate_premise.png.
 Target 3: moving target, N in {3,5,8}, 600 s: 1 and 3 m/s in a random direction, and 2 m/s
-turning at 3 deg/s.
+turning at 3 deg/s; docs/figures/estimate_moving.png.
 
 Each target's aggregates are cached as JSON in ``--cache`` (so targets can be run one at a
 time, sequentially, on a shared machine); the markdown between the ESTIMATE markers of
@@ -123,8 +123,11 @@ def premise_figure(series: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def target3(seeds: list[int], cfg: MissionConfig, counts: list[int]) -> dict[str, Any]:
+def target3(
+    seeds: list[int], cfg: MissionConfig, counts: list[int], fig_path: Path
+) -> dict[str, Any]:
     rows = []
+    series: dict[str, Any] = {}
     for label, speed, turn in MOVING:
         for n in counts:
             spec = EstimateSpec(
@@ -141,7 +144,35 @@ def target3(seeds: list[int], cfg: MissionConfig, counts: list[int]) -> dict[str
             row["met_fraction_median"] = float(np.median(fr))
             row["runs_met_90"] = sum(f >= 0.9 for f in fr)
             rows.append(row)
+            if n == 5 and res.tracking is not None:
+                tr = res.tracking
+                series[label] = (tr.t_s, tr.error_m, tr.pcrlb_m, tr.met)
+    if series:
+        moving_figure(series, fig_path)
     return {"rows": rows}
+
+
+def moving_figure(series: dict[str, Any], path: Path) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+    for label, (t, err, bnd, met) in series.items():
+        (line,) = axes[0].semilogy(t, np.sqrt(np.mean(err**2, axis=0)), label=f"{label}: RMSE")
+        axes[0].semilogy(
+            t, np.sqrt(np.mean(bnd**2, axis=0)), ls="--", color=line.get_color(), label="PCRLB"
+        )
+        axes[1].plot(t, np.mean(met, axis=0), color=line.get_color(), label=label)
+    axes[0].set_title("moving target, N = 5: position RMSE over runs and the PCRLB")
+    axes[0].set_ylabel("m")
+    axes[0].set_ylim(0.05, 50)
+    axes[1].set_title("fraction of runs meeting the criteria about the true target")
+    axes[1].set_ylim(0, 1.02)
+    for ax in axes:
+        ax.set_xlabel("time (s)")
+        ax.legend(fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def _f(v: Any, d: int = 3) -> str:
@@ -217,6 +248,7 @@ def markdown(results: dict[str, Any], seeds: str) -> str:
                 f"{_f(r['rmse_after_m'], 4)} / {_f(r['pcrlb_rms_after_m'], 4)} | {_f(ratio)} | "
                 f"{_f(r['nees_mean'], 2)} | {r['success']}/{r['runs']} | {r['reseeds']} |"
             )
+        out += ["", "![moving target](figures/estimate_moving.png)"]
     out += ["", END, ""]
     return "\n".join(out)
 
@@ -252,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
         elif target == 2:
             results["2"] = target2(seeds, cfg, [3, 5, 8], out / "figures" / "estimate_premise.png")
         elif target == 3:
-            results["3"] = target3(seeds, cfg, [3, 5, 8])
+            results["3"] = target3(seeds, cfg, [3, 5, 8], out / "figures" / "estimate_moving.png")
         results[str(target)]["wall_s"] = time.perf_counter() - t0
         cache.parent.mkdir(parents=True, exist_ok=True)
         cache.write_text(json.dumps(results, indent=1))

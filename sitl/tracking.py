@@ -172,7 +172,7 @@ class TrackingResult:
     """Per-run records (the sweep's extra fields) and the series at measurement epochs:
     ``t_s`` (E,), ``error_m`` |x_hat - x|, ``pcrlb_m``, ``nees`` (R, E), and ``met``
     (R, E): the mission criteria about the truth, no collision so far. ``t_decided_s``:
-    when the hypothesis bank collapsed to one EKF for every run (None: never)."""
+    the last time the hypothesis bank collapsed to one EKF for every run (None: never)."""
 
     records: list[dict[str, Any]]
     t_s: Array
