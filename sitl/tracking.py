@@ -442,7 +442,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--target-velocity", default=None, metavar="VN,VE", help="moving target, m/s (fixed)"
     )
     g.add_argument(
-        "--target-turn-rate", type=float, default=0.0, metavar="DEG_S", help="turn rate (0)"
+        "--target-turn-rate",
+        type=float,
+        default=0.0,
+        metavar="DEG_S",
+        help="turn rate, deg/s, positive from north towards east (0)",
     )
     g.add_argument(
         "--random-direction",
