@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +44,29 @@ VelocityLaw = Callable[[Array, Array, MissionConfig], Array]
 
 METHODS = ("nf", "dnf", "fim")
 JUDGES = ("reported", "truth")
+
+
+class Tracking(Protocol):
+    """A target the team does not know (``sitl.tracking``): the truth it is judged
+    against, and the velocities commanded when guidance flies on an estimate."""
+
+    def truth_ne_m(self, k: int) -> Array:
+        """The true target (R, 2) at step k."""
+        ...
+
+    def command(self, k: int, q_ne_m: Array, law: VelocityLaw, law_cfg: MissionConfig) -> Array:
+        """Measure, estimate and return the commanded velocities (R, N, 2) at step k."""
+        ...
+
+    def result(self) -> Any:
+        """Per-run records and series, once the run is over."""
+        ...
+
+
+class TrackingSpec(Protocol):
+    def start(self, seeds: Sequence[int], n: int, cfg: MissionConfig, t_s: Array) -> Tracking:
+        """A tracker for these runs; t_s (K + 1,) are the step times."""
+        ...
 
 
 def velocity_law(method: str, cfg: MissionConfig) -> tuple[VelocityLaw, MissionConfig]:
@@ -95,6 +118,7 @@ class BatchResult:
     eta_d_series: Array
     trajectories: Array | None
     t_record_s: Array | None
+    tracking: Any = None
 
     def records(self) -> list[dict[str, Any]]:
         """One JSON-ready record per run (the ``nf-sitl sweep --json`` contract)."""
@@ -107,6 +131,8 @@ class BatchResult:
             rec.update(m.as_dict())
             rec["target_north_east_m"] = [float(v) for v in self.target_ne_m]
             rec["final_north_east_m"] = [[float(a), float(b)] for a, b in self.final_ne_m[i]]
+            if self.tracking is not None:
+                rec.update(self.tracking.records[i])
             out.append(rec)
         return out
 
@@ -122,10 +148,14 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     dynamics: str = "integrator",
     judge: str = "reported",
+    tracking: TrackingSpec | None = None,
 ) -> BatchResult:
     """Run every seed of one method and team size at once, on the vehicle model
     ``dynamics`` (a name in ``mock_autopilot.dynamics.PRESETS``), with the metrics
-    computed from the ``judge`` positions (``JUDGES``)."""
+    computed from the ``judge`` positions (``JUDGES``). With ``tracking`` the guidance
+    flies on its estimate and every metric is about the true target (the ranges are
+    taken at the positions the guidance sees, which differ from the truth only on a
+    model with position noise)."""
     if dt_s <= 0 or not np.isfinite(dt_s):
         raise ConfigError("dt", dt_s, "must be a positive number of seconds")
     if duration_s <= 0 or not np.isfinite(duration_s):
@@ -150,7 +180,10 @@ def simulate(
     wander = Wander(model, seeds, n) if model.wander_m > 0.0 else None
     white = np.random.default_rng([0x5EED, *(int(s) for s in seeds)])
     seen = q
+    trk = None if tracking is None else tracking.start(seeds, n, cfg, t)
     for k in range(steps + 1):
+        if trk is not None:
+            tgt = trk.truth_ne_m(k)
         if not model.instant:
             seen = q
             if wander is not None:
@@ -167,10 +200,11 @@ def simulate(
             rec.append(q.copy())
         if k == steps:
             break
+        u = law(seen, tgt, law_cfg) if trk is None else trk.command(k, seen, law, law_cfg)
         if model.instant:
-            q = q + dt_s * law(q, tgt, law_cfg)
+            q = q + dt_s * u
         else:
-            xy, disp = advance_xy(model, xy, law(seen, tgt, law_cfg), dt_s)
+            xy, disp = advance_xy(model, xy, u, dt_s)
             q = q + disp
         if progress is not None and k % 200 == 0:
             progress(k, steps)
@@ -178,7 +212,7 @@ def simulate(
         progress(steps, steps)
     final = seen if judge == "reported" else q
     metrics = tuple(
-        summarize(t, eta[r], rad[r], mind[r], q0[r], final[r], target, cfg) for r in range(runs)
+        summarize(t, eta[r], rad[r], mind[r], q0[r], final[r], tgt[r], cfg) for r in range(runs)
     )
     traj = np.stack(rec, axis=1) if rec else None
     t_rec = t[::record_every] if record_every else None
@@ -195,6 +229,7 @@ def simulate(
         eta_d_series=eta,
         trajectories=traj,
         t_record_s=t_rec,
+        tracking=None if trk is None else trk.result(),
     )
 
 

@@ -17,6 +17,7 @@ from rich.table import Table
 
 from bridge.guidance import MissionConfig
 from mock_autopilot.dynamics import PRESETS
+from sitl import tracking
 from sitl.batch import JUDGES, BatchResult, parse_counts, parse_seeds, simulate
 
 
@@ -59,6 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "sees and what nf-sitl fly judges real firmware by) or truth; they differ only "
         "with a model's position noise",
     )
+    tracking.add_arguments(p)
 
 
 def summary_row(res: BatchResult) -> dict[str, Any]:
@@ -146,6 +148,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     )
     for n in counts:
         cfg.check_team(n)
+    spec = tracking.spec_from_args(args)
     rows = []
     show = not args.json and sys.stderr.isatty()
     with _progress(show) as bar:
@@ -159,13 +162,15 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
 
                 res = simulate(
                     method, n, seeds, cfg, args.duration, args.dt, progress=tick,
-                    dynamics=args.dynamics, judge=args.judge,
+                    dynamics=args.dynamics, judge=args.judge, tracking=spec,
                 )  # fmt: skip
                 if args.json:
                     for rec in res.records():
                         out.write(json.dumps(rec) + "\n")
                     out.flush()
-                rows.append(summary_row(res))
+                rows.append(summary_row(res) | tracking.summary(res))
     if not args.json:
         render_table(rows, Console(file=out, width=160))
+        if spec is not None:
+            tracking.render_table(rows, Console(file=out, width=160))
     return 0
