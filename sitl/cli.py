@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 from bridge.errors import BridgeError
 from sitl import calibrate, fly, sweep, vanish
+from sitl.impair import cli as impair_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,6 +53,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     calibrate.add_arguments(p_cal)
     p_cal.set_defaults(func=calibrate.run)
+    p_impair = sub.add_parser(
+        "impair",
+        help="impairing UDP proxy for a vehicle or peer link (loss, delay, dup, reorder, corrupt)",
+        description=impair_cli.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    impair_cli.add_arguments(p_impair)
+    p_impair.set_defaults(func=impair_cli.run)
     p_demo = sub.add_parser(
         "demo", help="fly the default scenario (make demo)", description=fly.demo.__doc__
     )
