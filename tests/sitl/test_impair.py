@@ -6,6 +6,7 @@ import asyncio
 import math
 import socket
 import tomllib
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -415,3 +416,32 @@ def test_bind_error_is_clear() -> None:
                                        ImpairConfig())  # fmt: skip
 
     asyncio.run(main())
+
+
+# -- the command line -------------------------------------------------------------------
+
+
+def test_cli_bad_spec_is_one_clear_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    from sitl.cli import main
+
+    code = main(["impair", "--listen", "127.0.0.1:0", "--to", "127.0.0.1:9", "--up", "loss=2"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err == ("nf-sitl impair: error: --up loss=2.0: outside [0, 1] "
+                   "(give a probability, e.g. 0.05 or 5%)")  # fmt: skip
+    assert main(["impair", "--listen", "nowhere", "--to", "127.0.0.1:9"]) == 2
+    assert "--listen='nowhere': expected HOST:PORT" in capsys.readouterr().err
+
+
+def test_cli_toml_config(tmp_path: Path) -> None:
+    from sitl.impair.cli import load_config
+
+    path = tmp_path / "impair.toml"
+    path.write_text('[impair]\nseed = 4\n[impair.up]\nloss = 0.2\ndelay_s = 0.05\n'
+                    '[impair.down]\njitter_dist = "normal"\njitter_s = 0.01\n')  # fmt: skip
+    up, down, seed = load_config(path)
+    assert up == ImpairConfig(loss=0.2, delay_s=0.05) and seed == 4
+    assert down == ImpairConfig(jitter_dist="normal", jitter_s=0.01)
+    path.write_text("[impair]\nsede = 4\n")
+    with pytest.raises(ConfigError, match=r"\[impair\] sede=4: unknown key"):
+        load_config(path)
