@@ -102,7 +102,7 @@ class Impairment:
         self._order = 0  # tie-break: push order, so equal times keep arrival order
         self._index = 0  # submit index of the next datagram
         self._max_delivered = -1
-        # held for an explicit reorder: (index, data, release-at-latest s, released after)
+        # held for an explicit reorder: (index, data, release at the latest, s)
         self._held: tuple[int, bytes, float] | None = None
         self._held_behind: int | None = None  # index the held one waits for
 
