@@ -1,4 +1,4 @@
-"""The batch side of range-only tracking: a target the team must estimate (issue 10).
+"""The batch side of range-only tracking: a target the team must estimate.
 
 ``EstimateSpec`` is what ``nf-sitl sweep --estimate`` configures; ``simulate(...,
 tracking=spec)`` (``sitl.batch``) then runs, for every seed at once:
@@ -82,7 +82,7 @@ _NOISE_STREAM = 0x5E
 LOST_NIS_PER_RANGE = 4.0
 LOST_EPOCHS = 10
 
-# The error threshold of the paper's-premise experiment (target 2 of issue 10).
+# The error threshold of the paper's-premise experiment (the estimate report's second table).
 ERROR_THRESHOLD_M = 1.0
 ERROR_AT_S = 300.0
 
@@ -428,7 +428,7 @@ def _velocity(text: str) -> tuple[float, float]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The sweep's ``--estimate`` options (system.md, "Range sensing and the target estimate")."""
-    g = p.add_argument_group("target estimate (issue 10)")
+    g = p.add_argument_group("target estimate")
     g.add_argument(
         "--estimate",
         action="store_true",

@@ -1,4 +1,4 @@
-"""Pure target estimation from range-only measurements (issue 10, batch side).
+"""Pure target estimation from range-only measurements.
 
 Imports numpy only (and ``bridge.guidance`` for the sensor model and eq. 7's FIM):
 no sockets, clocks, asyncio or MAVLink. Time is an argument everywhere.

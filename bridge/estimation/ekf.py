@@ -1,4 +1,4 @@
-"""Extended Kalman filter of a ground target from slant ranges (issue 10).
+"""Extended Kalman filter of a ground target from slant ranges.
 
 State: (north_m, east_m) for a fixed target (``StaticTarget``), or
 (north_m, east_m, vn_m_s, ve_m_s) for a moving one (``ConstantVelocity``: white-noise
