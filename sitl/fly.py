@@ -295,6 +295,9 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
         f"  min distance {f('min_distance_m', '.2f')} m   collisions {summary['collisions']}",
         f"  T_conv {f('t_conv_s', '.1f')} s   T_lb {f('t_lb_s', '.1f')} s   "
         f"sim {summary['sim_time_s']:.1f} s in {summary['wall_time_s']:.1f} s wall",
+        f"  reversals {summary.get('reversals')}   path ratio {f('path_ratio', '.2f')}   "
+        f"held speed {f('held_speed_m_s', '.3f')} m/s   "
+        f"settled {'yes' if summary.get('settled') else 'no'}",
         f"  log:  {summary['log']}",
         f"  plot: {summary['plot']}",
     ]
