@@ -34,9 +34,11 @@ from bridge.guidance.metrics import (
     RunMetrics,
     min_pair_distance_m,
     radial_error,
+    spacing_error_deg,
     summarize,
 )
 from bridge.guidance.nf import team_velocity
+from bridge.guidance.smoothness import Smoothness, StreamingSmoothness, criteria_series
 from mock_autopilot.dynamics import Wander, XYState, advance_xy, preset
 
 Array = NDArray[np.float64]
@@ -119,6 +121,7 @@ class BatchResult:
     trajectories: Array | None
     t_record_s: Array | None
     tracking: Any = None
+    smoothness: tuple[Smoothness, ...] = ()  # per run, the contract's four metrics
 
     def records(self) -> list[dict[str, Any]]:
         """One JSON-ready record per run (the ``nf-sitl sweep --json`` contract)."""
@@ -129,6 +132,8 @@ class BatchResult:
                 "dynamics": self.dynamics, "judged_on": self.judge,
             }  # fmt: skip
             rec.update(m.as_dict())
+            if self.smoothness:
+                rec.update(self.smoothness[i].as_dict())
             rec["target_north_east_m"] = [float(v) for v in self.target_ne_m]
             rec["final_north_east_m"] = [[float(a), float(b)] for a, b in self.final_ne_m[i]]
             if self.tracking is not None:
@@ -181,9 +186,13 @@ def simulate(
     white = np.random.default_rng([0x5EED, *(int(s) for s in seeds)])
     seen = q
     trk = None if tracking is None else tracking.start(seeds, n, cfg, t)
+    smooth = StreamingSmoothness(runs, n, steps, dt_s)
+    spacing = np.empty((runs, steps + 1))
+    tgt0 = tgt
     for k in range(steps + 1):
         if trk is not None:
             tgt = trk.truth_ne_m(k)
+            tgt0 = tgt if k == 0 else tgt0
         if not model.instant:
             seen = q
             if wander is not None:
@@ -196,16 +205,18 @@ def simulate(
         eta[:, k] = eta_d(judged, tgt, cfg)
         rad[:, k] = radial_error(judged, tgt, cfg)
         mind[:, k] = min_pair_distance_m(judged)
+        spacing[:, k] = spacing_error_deg(judged, tgt)
         if record_every and k % record_every == 0:
             rec.append(q.copy())
         if k == steps:
             break
         u = law(seen, tgt, law_cfg) if trk is None else trk.command(k, seen, law, law_cfg)
         if model.instant:
-            q = q + dt_s * u
+            disp = dt_s * u
         else:
             xy, disp = advance_xy(model, xy, u, dt_s)
-            q = q + disp
+        q = q + disp
+        smooth.feed(disp / dt_s)  # where the vehicles really went over the step
         if progress is not None and k % 200 == 0:
             progress(k, steps)
     if progress is not None:
@@ -214,6 +225,9 @@ def simulate(
     metrics = tuple(
         summarize(t, eta[r], rad[r], mind[r], q0[r], final[r], tgt[r], cfg) for r in range(runs)
     )
+    ok = criteria_series(eta, rad, spacing)
+    tgt0_runs = np.broadcast_to(tgt0, (runs, 2))
+    smoothness = smooth.finish(t, ok, [m.t_conv_s for m in metrics], q0, tgt0_runs, cfg)
     traj = np.stack(rec, axis=1) if rec else None
     t_rec = t[::record_every] if record_every else None
     return BatchResult(
@@ -230,6 +244,7 @@ def simulate(
         trajectories=traj,
         t_record_s=t_rec,
         tracking=None if trk is None else trk.result(),
+        smoothness=tuple(smoothness),
     )
 
 

@@ -84,6 +84,12 @@ def summary_row(res: BatchResult) -> dict[str, Any]:
         "t_conv_s_median": float(np.median(conv)) if conv else math.nan,
         "ratio_median": float(np.median(ratios)) if ratios else math.nan,
         "ratio_max": float(max(ratios)) if ratios else math.nan,
+        # Smoothness (system.md): runs without a reversal, median path ratio, settled runs.
+        "no_reversals": sum(sm.reversals == 0 for sm in res.smoothness),
+        "path_ratio_median": float(np.median([sm.path_ratio for sm in res.smoothness]))
+        if res.smoothness
+        else math.nan,
+        "settled": sum(sm.settled for sm in res.smoothness),
     }
 
 
@@ -101,6 +107,9 @@ def render_table(rows: list[dict[str, Any]], console: Console) -> None:
         "converged",
         "T_conv med s",
         "T_conv/T_lb med/max",
+        "no reversal",
+        "path ratio med",
+        "settled",
     ):
         table.add_column(col, justify="right")
     for r in rows:
@@ -116,6 +125,9 @@ def render_table(rows: list[dict[str, Any]], console: Console) -> None:
             f"{r['converged']}/{r['runs']}",
             f"{r['t_conv_s_median']:.1f}",
             f"{r['ratio_median']:.2f} / {r['ratio_max']:.2f}",
+            f"{r['no_reversals']}/{r['runs']}",
+            f"{r['path_ratio_median']:.2f}",
+            f"{r['settled']}/{r['runs']}",
         )
     console.print(table)
 

@@ -16,6 +16,7 @@ from the simulated velocities, a flight from the velocities the autopilots repor
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -113,6 +114,95 @@ def window_mean_speeds(t: Array, speed: Array) -> tuple[Array, NDArray[np.intp]]
     return np.asarray(mean), last
 
 
+def hold_metrics(t_s: Array, speed_m_s: Array, ok: NDArray[np.bool_]) -> tuple[float | None, bool]:
+    """(``held_speed_m_s``, ``settled``) from the team's horizontal speeds (T, N) and the
+    criteria per sample (T,); held is None when the criteria never held."""
+    t = np.asarray(t_s, dtype=np.float64)
+    hits = np.flatnonzero(ok)
+    if not hits.size:
+        return None, False
+    mean, last = window_mean_speeds(t, np.asarray(speed_m_s, dtype=np.float64))
+    team_max = np.max(mean, axis=1)
+    # A window starting at k: inside the data, the criteria at every sample of it.
+    bad = np.concatenate([[0], np.cumsum(~np.asarray(ok, dtype=bool))])
+    all_ok = bad[last + 1] - bad[: t.size] == 0
+    inside = t[-1] - t >= HOLD_WINDOW_S
+    settled = bool(np.any(inside & all_ok & (team_max <= SETTLED_SPEED_M_S)))
+    return float(team_max[hits[0]]), settled
+
+
+class StreamingSmoothness:
+    """The four metrics for many runs at once, fed one step at a time (the batch keeps
+    no trajectories): reversals by comparing each velocity with the one ``lag_steps``
+    before it, the path flown as a running sum, the speeds for the hold metrics.
+
+    ``feed(vel)`` takes the velocities (R, N, 2) over the step that ends at sample k+1;
+    ``finish`` gives each run's ``Smoothness``. Equal to ``smoothness`` on the same
+    samples (tested)."""
+
+    def __init__(self, runs: int, n: int, steps: int, dt_s: float) -> None:
+        self.dt_s = dt_s
+        self.lag = int(np.searchsorted(np.arange(steps + 2) * dt_s, REVERSAL_LAG_S - 1e-9))
+        size = max(self.lag, 1)
+        self._ring = np.zeros((size, runs, n, 2))
+        self._ring_speed = np.zeros((size, runs, n))
+        self._k = 0
+        self.reversals = np.zeros(runs, dtype=np.int64)
+        self.path_m = np.zeros((runs, steps + 1))
+        self.speed = np.zeros((runs, steps + 1, n), dtype=np.float32)
+        self._cos = math.cos(math.radians(REVERSAL_ANGLE_DEG))
+
+    def feed(self, vel_ne_m_s: Array) -> None:
+        k = self._k
+        sp = np.hypot(vel_ne_m_s[..., 0], vel_ne_m_s[..., 1])
+        self.speed[:, k] = sp
+        self.path_m[:, k + 1] = self.path_m[:, k] + sp.sum(axis=1) * self.dt_s
+        self._count_pair(k, vel_ne_m_s, sp)
+        slot = k % self._ring.shape[0]
+        self._ring[slot] = vel_ne_m_s
+        self._ring_speed[slot] = sp
+        self._k = k + 1
+
+    def _count_pair(self, k: int, vel: Array, sp: Array) -> None:
+        """Count the reversals between sample ``k``'s velocity and the one ``lag`` before:
+        both faster than 1 m/s and cos(angle) = a.b / (|a||b|) below cos 120 deg."""
+        if k >= self.lag > 0:
+            old, so = self._ring[k % self.lag], self._ring_speed[k % self.lag]
+            dot = old[..., 0] * vel[..., 0] + old[..., 1] * vel[..., 1]
+            rev = (so > REVERSAL_MIN_SPEED_M_S) & (sp > REVERSAL_MIN_SPEED_M_S)
+            rev &= dot < self._cos * so * sp
+            self.reversals += rev.sum(axis=1)
+
+    def finish(
+        self,
+        t_s: Array,
+        ok: NDArray[np.bool_],
+        t_conv_s: Sequence[float | None],
+        q0_ne_m: Array,
+        target_ne_m: Array,
+        cfg: MissionConfig,
+    ) -> list[Smoothness]:
+        """``ok`` (R, T) per run; T_conv, starts (R, N, 2) and targets (R, 2) per run.
+
+        The last sample has no step after it: its velocity is the last step's, and the
+        pair (T - 1 - lag, T - 1) is counted here, as ``reversals`` counts it."""
+        if self._k >= self.lag > 0:
+            slot = (self._k - 1) % self.lag
+            self._count_pair(self._k, self._ring[slot].copy(), self._ring_speed[slot].copy())
+        out = []
+        for r, tc in enumerate(t_conv_s):
+            end = self._k if tc is None else int(np.searchsorted(t_s, tc, side="right")) - 1
+            flown = float(self.path_m[r, max(min(end, self._k), 0)])
+            best = optimal_matching_distance_m(q0_ne_m[r], target_ne_m[r], cfg)
+            ratio = flown / best if best > 0 else (1.0 if flown == 0 else math.inf)
+            # The speed of the last sample: the one of the step before it.
+            speed = self.speed[r].astype(np.float64)
+            speed[self._k] = speed[self._k - 1] if self._k else 0.0
+            held, settled = hold_metrics(t_s, speed, ok[r])
+            out.append(Smoothness(int(self.reversals[r]), ratio, held, settled))
+        return out
+
+
 def smoothness(
     t_s: Array,
     q_ne_m: Array,
@@ -132,16 +222,5 @@ def smoothness(
     best = optimal_matching_distance_m(q[0], np.asarray(target_ne_m, dtype=np.float64), cfg)
     flown = path_length_m(q[: max(end, 1)])
     ratio = flown / best if best > 0 else (1.0 if flown == 0 else math.inf)
-    held: float | None = None
-    settled = False
-    hits = np.flatnonzero(ok)
-    if hits.size:
-        mean, last = window_mean_speeds(t, speed)
-        team_max = np.max(mean, axis=1)
-        held = float(team_max[hits[0]])
-        # A window starting at k: inside the data, the criteria at every sample of it.
-        bad = np.concatenate([[0], np.cumsum(~np.asarray(ok, dtype=bool))])
-        all_ok = bad[last + 1] - bad[: t.size] == 0
-        inside = t[-1] - t >= HOLD_WINDOW_S
-        settled = bool(np.any(inside & all_ok & (team_max <= SETTLED_SPEED_M_S)))
+    held, settled = hold_metrics(t, speed, ok)
     return Smoothness(reversals(t, v), ratio, held, settled)

@@ -7,7 +7,12 @@ import pytest
 
 from bridge.guidance import MissionConfig
 from bridge.guidance.metrics import slots_ne_m, time_lower_bound_rotation
-from bridge.guidance.smoothness import criteria_series, reversals, smoothness
+from bridge.guidance.smoothness import (
+    StreamingSmoothness,
+    criteria_series,
+    reversals,
+    smoothness,
+)
 
 CFG = MissionConfig(radius_m=50.0, collision_radius_m=5.0, max_speed_m_s=5.0)
 T = np.arange(0.0, 10.0, 0.1)
@@ -82,3 +87,45 @@ def test_a_team_that_keeps_moving_is_not_settled_and_says_how_fast() -> None:
     ok[::150] = False  # every 15 s
     assert smoothness(t, q, vel, ok, 0.0, target, CFG).settled is False
     assert smoothness(t, q, vel, np.ones(t.size, dtype=bool), 0.0, target, CFG).settled is True
+
+
+def test_the_batch_stream_gives_what_the_offline_metrics_give() -> None:
+    """StreamingSmoothness (the batch, no trajectories kept) against ``smoothness`` on the
+    very same samples: random zig-zags, criteria that come and go, T_conv or none."""
+    rng = np.random.default_rng(7)
+    runs, n, steps, dt = 3, 4, 1200, 0.05
+    t = np.arange(steps + 1) * dt
+    # Velocities held for 0.5 to 3 s, 0 to 5 m/s in any direction: plenty of reversals.
+    v = np.empty((steps, runs, n, 2))
+    k = 0
+    while k < steps:
+        hold = int(rng.integers(10, 60))
+        v[k : k + hold] = rng.uniform(-4.0, 4.0, size=(runs, n, 2))
+        k += hold
+    v[700:] *= 0.01  # then nearly still, so that "settled" can come out either way
+    q0 = rng.uniform(-150.0, 150.0, size=(runs, n, 2))
+    q = np.concatenate([q0[None], q0[None] + np.cumsum(v * dt, axis=0)])  # (T, R, N, 2)
+    ok = np.zeros((runs, steps + 1), dtype=bool)
+    ok[0, 800:] = True
+    ok[1, 750:1000] = True
+    ok[1, 1010:] = True
+    t_conv = [40.0, None, 52.5]
+    target = np.zeros((runs, 2))
+    stream = StreamingSmoothness(runs, n, steps, dt)
+    for k in range(steps):
+        stream.feed(v[k])
+    got = stream.finish(t, ok, t_conv, q0, target, CFG)
+    for r in range(runs):
+        vel = np.concatenate([v[:, r], v[-1:, r]])  # sample T-1 keeps the last step's
+        want = smoothness(t, q[:, r], vel, ok[r], t_conv[r], target[r], CFG)
+        assert got[r].reversals == want.reversals > 0
+        assert got[r].path_ratio == pytest.approx(want.path_ratio, rel=1e-9)
+        assert got[r].settled == want.settled
+        if want.held_speed_m_s is None:
+            assert got[r].held_speed_m_s is None
+        else:
+            assert got[r].held_speed_m_s == pytest.approx(want.held_speed_m_s, rel=1e-6)
+    # Run 0 holds for 20 s still; run 1's criteria break at 50 s, leaving no 20 s window;
+    # run 2's never hold.
+    assert [g.settled for g in got] == [True, False, False]
+    assert got[2].held_speed_m_s is None

@@ -74,6 +74,12 @@ def test_sweep_json_has_the_contract_fields_per_run() -> None:
         assert set(r) >= FIELDS
         assert len(r["final_north_east_m"]) == r["n"]
         assert r["method"] == "nf" and r["success"] is True and r["collisions"] == 0
+        # Smoothness (contract): a converged run flew at least its optimal matching's
+        # distance, and once held an integrator team is nearly still.
+        assert isinstance(r["reversals"], int) and r["reversals"] >= 0
+        assert r["path_ratio"] >= 1.0 - 1e-9
+        assert r["held_speed_m_s"] is not None and 0.0 <= r["held_speed_m_s"] < 0.5
+        assert isinstance(r["settled"], bool)
     assert [r["seed"] for r in recs] == [0, 1, 2, 0, 1, 2]
 
 
