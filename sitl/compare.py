@@ -55,13 +55,16 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| method | N | success | eta_D median | spacing error median / max (deg) | "
         "min distance (m) | collisions | converged | T_conv median (s) | "
-        "T_conv/T_lb median / max |\n|---|---|---|---|---|---|---|---|---|---|\n"
+        "T_conv/T_lb median / max | no reversal | path_ratio median | settled |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = [
         f"| {r['method']} | {r['n']} | {r['success']}/{r['runs']} | {r['eta_d_median']:.4f} | "
         f"{_fmt(r['spacing_error_deg_median'])} / {_fmt(r['spacing_error_deg_max'])} | "
         f"{r['min_distance_m']:.2f} | {r['collisions']} | {r['converged']}/{r['runs']} | "
-        f"{_fmt(r['t_conv_s_median'], 1)} | {_fmt(r['ratio_median'])} / {_fmt(r['ratio_max'])} |"
+        f"{_fmt(r['t_conv_s_median'], 1)} | {_fmt(r['ratio_median'])} / {_fmt(r['ratio_max'])} | "
+        f"{r['no_reversals']}/{r['runs']} | {_fmt(r['path_ratio_median'])} | "
+        f"{r['settled']}/{r['runs']} |"
         for r in rows
     ]
     return head + "\n".join(lines) + "\n"
@@ -76,8 +79,9 @@ def model_table(results: list[BatchResult]) -> str:
     head = (
         "| vehicle model | judged on | N | success | eta_D median | radial error median / "
         "max (%) | spacing error median / max (deg) | min distance (m) | collisions | "
-        "converged | T_conv median (s) | T_conv/T_lb median / max |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "converged | T_conv median (s) | T_conv/T_lb median / max | no reversal | "
+        "path_ratio median | settled |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for res in results:
@@ -89,7 +93,8 @@ def model_table(results: list[BatchResult]) -> str:
             f"{_fmt(r['spacing_error_deg_median'])} / {_fmt(r['spacing_error_deg_max'])} | "
             f"{r['min_distance_m']:.2f} | {r['collisions']} | {r['converged']}/{r['runs']} | "
             f"{_fmt(r['t_conv_s_median'], 1)} | {_fmt(r['ratio_median'])} / "
-            f"{_fmt(r['ratio_max'])} |"
+            f"{_fmt(r['ratio_max'])} | {r['no_reversals']}/{r['runs']} | "
+            f"{_fmt(r['path_ratio_median'])} | {r['settled']}/{r['runs']} |"
         )
     return head + "\n".join(lines) + "\n"
 
