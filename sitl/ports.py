@@ -7,7 +7,8 @@ from, is checked free before the flight is planned:
 - the mock: offboard ports base+i, its local ports base+40+i;
 - PX4: per vehicle a triple (base+3i: the bridge's port, +1: PX4's onboard-link port,
   +2: PX4's GCS-link port), and an instance number whose lock file ``/tmp/px4_lock-I``
-  no running PX4 holds (PX4 refuses to start a second server on one instance);
+  no running PX4 holds (PX4 refuses to start a second server on one instance; checked
+  against a running PX4 SIH);
 - ArduPilot: instance numbers whose TCP ports 5760 + 10 I .. 5763 + 10 I are free;
 - every flight: the bridges' peer ports, ``PEER_PORT_OFFSET`` above the base.
 """
@@ -72,20 +73,21 @@ def find_ports(
 
 
 def px4_instance_free(instance: int) -> bool:
-    """True if no PX4 holds instance ``instance``'s lock (it flocks the file)."""
+    """True if no PX4 holds instance ``instance``'s lock file. PX4 takes a POSIX record
+    lock on it (fcntl F_SETLK, as ``lockf`` does), which only another process can see."""
     path = PX4_LOCK.format(instance)
     if not os.path.exists(path):
         return True
     try:
-        fd = os.open(path, os.O_RDONLY)
+        fd = os.open(path, os.O_RDWR)
     except OSError:
         return False
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         return False
     else:
-        fcntl.flock(fd, fcntl.LOCK_UN)
+        fcntl.lockf(fd, fcntl.LOCK_UN)
         return True
     finally:
         with contextlib.suppress(OSError):

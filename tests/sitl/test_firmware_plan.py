@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import fcntl
 import os
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,24 @@ from sitl.firmware import (
 from sitl.ports import ardupilot_instance_free, find_instances, px4_instance_free
 
 HOME = (47.397742, 8.545594, 488.0)
+# Holds a POSIX record lock on argv[1] as PX4 does on /tmp/px4_lock-I, until killed.
+LOCK_HOLDER = """
+import fcntl, os, sys, time
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o666)
+fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+print("locked", flush=True)
+time.sleep(60)
+"""
+
+
+class Offer:
+    """A stand-in for random.Random that offers the given instance numbers in turn."""
+
+    def __init__(self, values: list[int]) -> None:
+        self.values = list(values)
+
+    def randrange(self, *_: int) -> int:
+        return self.values.pop(0)
 
 
 def fake_px4(root: Path) -> Path:
@@ -94,15 +113,21 @@ def test_plan_ardupilot_serial0_for_the_bridge_serial1_for_the_judge(tmp_path: P
 
 
 def test_instances_in_use_are_not_chosen(tmp_path: Path) -> None:
-    # A PX4 holding its lock file, and an ArduPilot listening on its SERIAL0.
+    # Another process holding the lock file as PX4 does (a POSIX record lock, which the
+    # process that holds it cannot see), and an ArduPilot listening on its SERIAL0.
     inst = find_instances("px4", 1)[0]
-    path = f"/tmp/px4_lock-{inst}"
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", LOCK_HOLDER, f"/tmp/px4_lock-{inst}"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
         assert not px4_instance_free(inst)
+        # The search skips it: offered the held instance first, it takes the next one.
+        assert find_instances("px4", 1, Offer([inst, inst + 1])) == [inst + 1]
     finally:
-        os.close(fd)
+        holder.kill()
+        holder.wait(5)
     assert px4_instance_free(inst)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
