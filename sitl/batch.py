@@ -10,7 +10,10 @@ mock's model ``dynamics`` does (``mock_autopilot.dynamics``, the same presets):
 * ``px4-sih``, ``arducopter-sitl``: ``dynamics.advance_xy`` (exact for the held
   command), and the reported positions carry the model's noise (its slow wander,
   ``dynamics.Wander``, per (seed, vehicle), and white noise drawn per step from the
-  run's seed).
+  run's own stream, ``WhiteNoise``).
+
+Every run depends on its seed alone, never on which other seeds share its batch, so a
+sweep split into chunks of seeds (``sitl.parallel``) gives the same records bit for bit.
 
 ``judge`` says which positions the metrics are computed from: ``reported`` (default),
 what the guidance sees and what ``nf-sitl fly`` judges a real firmware's flight by (its
@@ -101,6 +104,26 @@ def seeded_start(seed: int, n: int, cfg: MissionConfig, target_ne_m: Array | Non
     raise ConfigError("n", n, "could not place the vehicles 2 collision radii apart in the box")
 
 
+class WhiteNoise:
+    """Per-step position noise (R, N, 2), metres: run r draws from its own generator
+    ``default_rng([0x5EED, seed_r])``, in blocks of ``block`` steps (a block is the same
+    numbers as that many single draws), so a run's noise does not depend on its batch."""
+
+    def __init__(self, seeds: Sequence[int], n: int, sigma_m: float, block: int = 256) -> None:
+        self._gens = [np.random.default_rng([0x5EED, int(s)]) for s in seeds]
+        self._n, self._sigma_m, self._block = n, sigma_m, block
+        self._start = 0
+        self._buf: Array = np.empty((len(seeds), 0, n, 2))
+
+    def at(self, k: int) -> Array:
+        """The noise of step k; steps must be asked for in increasing order."""
+        if k - self._start >= self._buf.shape[1]:
+            self._start = k
+            shape = (self._block, self._n, 2)
+            self._buf = self._sigma_m * np.stack([g.standard_normal(shape) for g in self._gens])
+        return self._buf[:, k - self._start]
+
+
 @dataclass(frozen=True)
 class BatchResult:
     """Runs of one method and team size. ``trajectories`` is (R, K, N, 2) sampled every
@@ -178,7 +201,7 @@ def simulate(
     q = q0.copy()
     xy = XYState.at_rest((runs, n))
     wander = Wander(model, seeds, n) if model.wander_m > 0.0 else None
-    white = np.random.default_rng([0x5EED, *(int(s) for s in seeds)])
+    white = WhiteNoise(seeds, n, model.pos_noise_m) if model.pos_noise_m > 0.0 else None
     seen = q
     trk = None if tracking is None else tracking.start(seeds, n, cfg, t)
     for k in range(steps + 1):
@@ -188,8 +211,8 @@ def simulate(
             seen = q
             if wander is not None:
                 seen = seen + wander.at(k * dt_s)
-            if model.pos_noise_m > 0.0:
-                seen = seen + white.normal(0.0, model.pos_noise_m, size=q.shape)
+            if white is not None:
+                seen = seen + white.at(k)
         else:
             seen = q
         judged = seen if judge == "reported" else q
