@@ -15,10 +15,11 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from bridge.errors import ConfigError
 from bridge.guidance import MissionConfig
 from mock_autopilot.dynamics import PRESETS
-from sitl import tracking
-from sitl.batch import JUDGES, BatchResult, parse_counts, parse_seeds, simulate
+from sitl import parallel, tracking
+from sitl.batch import JUDGES, BatchResult, parse_counts, parse_seeds
 
 
 def add_batch_arguments(p: argparse.ArgumentParser, duration_s: float) -> None:
@@ -59,6 +60,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="positions the metrics are computed from: reported (default; what the guidance "
         "sees and what nf-sitl fly judges real firmware by) or truth; they differ only "
         "with a model's position noise",
+    )
+    g = p.add_argument_group("parallel runs (results identical to the serial run)")
+    g.add_argument(
+        "--workers",
+        default=None,
+        metavar="K",
+        help="run the batches on K local processes (default: in this process)",
+    )
+    g.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run them on a Dask cluster, e.g. tcp://HOST:8786 (needs nf-tracking[cluster]; "
+        "README: start `dask scheduler` and `dask worker tcp://HOST:8786`)",
+    )
+    g.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the --scheduler to answer (10)",
+    )
+    g.add_argument(
+        "--chunk",
+        type=int,
+        default=None,
+        metavar="RUNS",
+        help="seeds per task (default: every batch split once per worker; "
+        "--estimate batches are never split)",
     )
     tracking.add_arguments(p)
 
@@ -136,6 +166,36 @@ def _progress(enabled: bool) -> Iterator[Any]:
         yield bar
 
 
+def _executor(args: argparse.Namespace, bar: Any, bars: dict[int, Any]) -> tuple[Any, int, Any]:
+    """(executor, chunks per batch, client to close or None) from --workers/--scheduler."""
+    workers, address = args.workers, args.scheduler
+    if workers is not None and address is not None:
+        raise ConfigError(
+            "--workers", workers, "cannot be combined with --scheduler", "give one of them"
+        )
+    if address is not None:
+        if not (math.isfinite(args.connect_timeout) and args.connect_timeout > 0):
+            raise ConfigError("--connect-timeout", args.connect_timeout, "must be > 0 seconds")
+        client = parallel.connect(address, args.connect_timeout)
+        return parallel.dask(client), parallel.cluster_threads(client), client
+    if workers is not None:
+        try:
+            k = int(workers)
+        except ValueError:
+            raise ConfigError(
+                "--workers", workers, "not a whole number of processes", "e.g. --workers 2"
+            ) from None
+        if k < 1:
+            raise ConfigError("--workers", workers, "must be >= 1", "e.g. --workers 2")
+        return parallel.local(k), k, None
+
+    def tick(task: parallel.Task, fraction: float) -> None:
+        if bar is not None:
+            bar.update(bars[task.batch], completed=fraction)
+
+    return parallel.serial(tick), 1, None
+
+
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     counts = parse_counts(args.vehicles)
     seeds = parse_seeds(args.seeds)
@@ -149,26 +209,48 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     for n in counts:
         cfg.check_team(n)
     spec = tracking.spec_from_args(args)
-    rows = []
+    if args.chunk is not None and args.chunk < 1:
+        raise ConfigError("--chunk", args.chunk, "must be >= 1 seed per task")
+    params = parallel.SweepParams(
+        cfg, args.duration, args.dt, dynamics=args.dynamics, judge=args.judge, tracking=spec
+    )
+    batches = [(m, n) for m in methods for n in counts]
+    rows: list[dict[str, Any]] = []
     show = not args.json and sys.stderr.isatty()
+    bars: dict[int, Any] = {}
     with _progress(show) as bar:
-        for method in methods:
-            for n in counts:
-                task = bar.add_task(f"{method} N={n}", total=1.0) if bar else None
-
-                def tick(k: int, steps: int, task: Any = task) -> None:
-                    if bar is not None:
-                        bar.update(task, completed=k / steps)
-
-                res = simulate(
-                    method, n, seeds, cfg, args.duration, args.dt, progress=tick,
-                    dynamics=args.dynamics, judge=args.judge, tracking=spec,
-                )  # fmt: skip
-                if args.json:
-                    for rec in res.records():
-                        out.write(json.dumps(rec) + "\n")
-                    out.flush()
-                rows.append(summary_row(res) | tracking.summary(res))
+        execute, slots, client = _executor(args, bar, bars)
+        try:
+            chunks = slots if args.chunk is None else math.ceil(len(seeds) / args.chunk)
+            # A tracker's batch-mates shape each run's estimate (sitl.parallel): never split.
+            tasks = parallel.plan(methods, counts, seeds, chunks, split=spec is None)
+            per_batch = {b: [t for t in tasks if t.batch == b] for b in range(len(batches))}
+            if bar is not None:
+                for b, (method, n) in enumerate(batches):
+                    bars[b] = bar.add_task(f"{method} N={n}", total=1.0)
+            done: dict[tuple[int, int], BatchResult] = {}
+            ran = [0] * len(batches)
+            emitted = 0
+            for task, res in execute(tasks, params):
+                done[task.batch, task.part] = res
+                ran[task.batch] += len(task.seeds)
+                if bar is not None:
+                    bar.update(bars[task.batch], completed=ran[task.batch] / len(seeds))
+                # Records and rows go out in the serial order, as each batch completes.
+                while emitted < len(batches) and all(
+                    (emitted, t.part) in done for t in per_batch[emitted]
+                ):
+                    keys = [(emitted, t.part) for t in per_batch[emitted]]
+                    whole = parallel.merge([done.pop(key) for key in keys])
+                    if args.json:
+                        for rec in whole.records():
+                            out.write(json.dumps(rec) + "\n")
+                        out.flush()
+                    rows.append(summary_row(whole) | tracking.summary(whole))
+                    emitted += 1
+        finally:
+            if client is not None:
+                client.close()
     if not args.json:
         render_table(rows, Console(file=out, width=160))
         if spec is not None:

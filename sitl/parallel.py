@@ -1,0 +1,195 @@
+"""A sweep's batches as tasks, run in-process, on local processes or on a Dask cluster.
+
+Plan, then run: ``plan`` turns (methods, team sizes, seeds) into ``Task``s, each one call
+of ``sitl.batch.simulate`` on a chunk of seeds; an executor runs them and yields every
+result as it completes; ``merge`` puts a batch's chunks back together in seed order.
+
+Results equal the serial run's bit for bit because every run depends on its seed alone
+(``sitl.batch``: start positions, wander and white noise come from per-seed streams,
+and the vectorised arithmetic is row by row). One exception: with ``--estimate`` the
+tracker's hypothesis bank becomes a single EKF only once every run of its batch has
+decided (``sitl.tracking.Tracker``), so a run's estimate depends on its batch-mates;
+such batches are never split (one task per (method, N)), and the serial records stand.
+
+Executors:
+
+* ``serial``: in this process, with per-step progress;
+* ``local``: ``concurrent.futures.ProcessPoolExecutor`` with K processes;
+* ``dask``: ``dask.distributed.Client(address)``; the workers import this package, so
+  every machine needs the same version installed (``pip install 'nf-tracking[cluster]'``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from bridge.errors import ConfigError
+from bridge.guidance.config import MissionConfig
+from sitl.batch import BatchResult, TrackingSpec, simulate
+
+
+@dataclass(frozen=True)
+class SweepParams:
+    """Everything ``simulate`` takes besides the method, the team size and the seeds."""
+
+    cfg: MissionConfig
+    duration_s: float
+    dt_s: float
+    dynamics: str = "integrator"
+    judge: str = "reported"
+    tracking: TrackingSpec | None = None
+
+
+@dataclass(frozen=True)
+class Task:
+    """One ``simulate`` call: ``batch`` indexes the (method, N) pair in serial order,
+    ``part`` the chunk of seeds within it."""
+
+    batch: int
+    part: int
+    method: str
+    n: int
+    seeds: tuple[int, ...]
+
+
+def plan(
+    methods: Sequence[str],
+    counts: Sequence[int],
+    seeds: Sequence[int],
+    chunks: int,
+    split: bool = True,
+) -> list[Task]:
+    """Tasks in the serial order (methods outer, team sizes inner): every batch split
+    into ``chunks`` nearly equal runs of consecutive seeds, or whole if not ``split``."""
+    if chunks < 1:
+        raise ConfigError("chunks", chunks, "must be >= 1")
+    parts = min(chunks, len(seeds)) if split else 1
+    bounds = [round(i * len(seeds) / parts) for i in range(parts + 1)]
+    tasks = []
+    for b, (method, n) in enumerate((m, n) for m in methods for n in counts):
+        for p in range(parts):
+            chunk = tuple(int(s) for s in seeds[bounds[p] : bounds[p + 1]])
+            tasks.append(Task(batch=b, part=p, method=method, n=n, seeds=chunk))
+    return tasks
+
+
+def run_task(
+    task: Task, params: SweepParams, progress: Callable[[int, int], None] | None = None
+) -> BatchResult:
+    """Simulate one task; the result drops the per-step eta_D series (R, K + 1) that the
+    sweep does not use, so that it is cheap to send back from a worker."""
+    res = simulate(
+        task.method, task.n, task.seeds, params.cfg, params.duration_s, params.dt_s,
+        progress=progress, dynamics=params.dynamics, judge=params.judge,
+        tracking=params.tracking,
+    )  # fmt: skip
+    return replace(res, eta_d_series=np.empty((len(task.seeds), 0)))
+
+
+def merge(parts: Sequence[BatchResult]) -> BatchResult:
+    """One batch from its chunks, given in seed order."""
+    if len(parts) == 1:
+        return parts[0]
+    if any(p.tracking is not None for p in parts):
+        raise ValueError("batches with a tracker are never split (see the module docstring)")
+    first = parts[0]
+    return replace(
+        first,
+        seeds=tuple(s for p in parts for s in p.seeds),
+        metrics=tuple(m for p in parts for m in p.metrics),
+        final_ne_m=np.concatenate([p.final_ne_m for p in parts]),
+        eta_d_series=np.concatenate([p.eta_d_series for p in parts]),
+        trajectories=None,
+        t_record_s=None,
+    )
+
+
+Done = tuple[Task, BatchResult]
+Executor = Callable[[Sequence[Task], SweepParams], Iterator[Done]]
+
+
+def serial(
+    progress: Callable[[Task, float], None] | None = None,
+) -> Executor:
+    """In this process, in order; ``progress(task, fraction)`` during each task."""
+
+    def execute(tasks: Sequence[Task], params: SweepParams) -> Iterator[Done]:
+        for task in tasks:
+
+            def tick(k: int, steps: int, task: Task = task) -> None:
+                if progress is not None:
+                    progress(task, k / steps)
+
+            yield task, run_task(task, params, tick)
+
+    return execute
+
+
+def local(workers: int) -> Executor:
+    """On ``workers`` local processes; results in completion order."""
+    if workers < 1:
+        raise ConfigError("--workers", workers, "must be >= 1", "e.g. --workers 2")
+
+    def execute(tasks: Sequence[Task], params: SweepParams) -> Iterator[Done]:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            pending = {pool.submit(run_task, t, params): t for t in tasks}
+            try:
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        yield pending.pop(fut), fut.result()
+            finally:
+                for fut in pending:
+                    fut.cancel()
+
+    return execute
+
+
+def connect(address: str, timeout_s: float) -> Any:
+    """A ``dask.distributed.Client`` on the scheduler at ``address``, or a ConfigError
+    naming ``--scheduler`` within ``timeout_s`` seconds."""
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise ConfigError(
+            "--scheduler",
+            address,
+            "needs dask.distributed, which is not installed",
+            "pip install 'nf-tracking[cluster]', or use --workers K on this machine",
+        ) from None
+    try:
+        return Client(address, timeout=timeout_s)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError(
+            "--scheduler",
+            address,
+            f"no Dask scheduler answered within {timeout_s:g} s ({type(exc).__name__})",
+            "start one with `dask scheduler` and workers with `dask worker tcp://HOST:8786`, "
+            "then pass --scheduler tcp://HOST:8786",
+        ) from None
+
+
+def cluster_threads(client: Any) -> int:
+    """How many tasks the cluster runs at once (its workers' threads)."""
+    return max(1, sum(client.nthreads().values()))
+
+
+def dask(client: Any) -> Executor:
+    """On the workers of a connected ``dask.distributed.Client``."""
+    from dask.distributed import as_completed
+
+    def execute(tasks: Sequence[Task], params: SweepParams) -> Iterator[Done]:
+        [remote_params] = client.scatter([params], broadcast=True)
+        futures = {client.submit(run_task, t, remote_params, pure=False): t for t in tasks}
+        try:
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+        finally:
+            client.cancel(list(futures))
+
+    return execute

@@ -1,0 +1,107 @@
+"""`nf-sitl sweep --workers K` and `--scheduler ADDRESS`: the serial run's records, bit for bit."""
+
+from __future__ import annotations
+
+import io
+import socket
+from collections.abc import Iterator
+
+import pytest
+
+from bridge.guidance import MissionConfig
+from sitl import cli, parallel, sweep
+from sitl.batch import simulate
+
+SMALL = ["--vehicles", "3,5", "--seeds", "0:6", "--duration", "60"]
+
+# One Dask cluster for the module, on one xdist worker.
+pytestmark = pytest.mark.xdist_group("sweep-parallel")
+
+
+def run_sweep(*argv: str) -> str:
+    args = cli.build_parser().parse_args(["sweep", *argv])
+    out = io.StringIO()
+    assert sweep.run(args, out=out) == 0
+    return out.getvalue()
+
+
+@pytest.fixture(scope="module")
+def scheduler() -> Iterator[str]:
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        yield cluster.scheduler_address
+
+
+def test_a_run_does_not_depend_on_its_batch_mates() -> None:
+    cfg = MissionConfig()
+    whole = simulate("nf", 3, range(4), cfg, 20.0, dynamics="px4-sih")
+    apart = [simulate("nf", 3, [s], cfg, 20.0, dynamics="px4-sih") for s in (2, 0, 3, 1)]
+    by_seed = {r["seed"]: r for res in apart for r in res.records()}
+    assert whole.records() == [by_seed[s] for s in range(4)]
+
+
+def test_plan_splits_every_batch_in_seed_order_and_never_splits_when_told() -> None:
+    tasks = parallel.plan(["nf", "fim"], [3, 5], list(range(7)), chunks=3)
+    assert [(t.batch, t.part) for t in tasks][:3] == [(0, 0), (0, 1), (0, 2)]
+    assert [t.seeds for t in tasks if t.batch == 3] == [(0, 1), (2, 3, 4), (5, 6)]
+    assert [(t.method, t.n) for t in tasks[::3]] == [("nf", 3), ("nf", 5), ("fim", 3), ("fim", 5)]
+    whole = parallel.plan(["nf"], [3], list(range(7)), chunks=3, split=False)
+    assert [t.seeds for t in whole] == [tuple(range(7))]
+
+
+@pytest.mark.parametrize(("dynamics", "methods"), [("integrator", "nf,fim"), ("px4-sih", "nf")])
+def test_workers_and_dask_give_the_serial_records(
+    dynamics: str, methods: str, scheduler: str
+) -> None:
+    argv = [*SMALL, "--method", methods, "--dynamics", dynamics, "--json"]
+    serial = run_sweep(*argv)
+    assert len(serial.splitlines()) == len(methods.split(",")) * 2 * 6
+    assert run_sweep(*argv, "--workers", "2") == serial
+    assert run_sweep(*argv, "--workers", "2", "--chunk", "1") == serial
+    assert run_sweep(*argv, "--scheduler", scheduler) == serial
+
+
+def test_the_summary_table_is_the_serial_one(scheduler: str) -> None:
+    serial = run_sweep(*SMALL, "--dynamics", "px4-sih")
+    assert "nf-sitl sweep" in serial
+    assert run_sweep(*SMALL, "--dynamics", "px4-sih", "--workers", "2") == serial
+    assert run_sweep(*SMALL, "--dynamics", "px4-sih", "--scheduler", scheduler) == serial
+
+
+def test_estimate_batches_give_the_serial_records(scheduler: str) -> None:
+    argv = ["--vehicles", "2,3", "--seeds", "0:3", "--duration", "30", "--estimate"]
+    argv += ["--dynamics", "px4-sih", "--json"]
+    serial = run_sweep(*argv)
+    assert '"target_error_m"' in serial
+    assert run_sweep(*argv, "--workers", "2", "--chunk", "1") == serial
+    assert run_sweep(*argv, "--scheduler", scheduler) == serial
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["--workers", "0"], "--workers='0': must be >= 1"),
+        (["--workers", "two"], "--workers='two': not a whole number"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "cannot be combined"),
+        (["--chunk", "0"], "--chunk=0: must be >= 1"),
+        (["--scheduler", "tcp://127.0.0.1:PORT", "--connect-timeout", "1"], "dask scheduler"),
+    ],
+)
+def test_bad_parallel_options_give_one_line(
+    argv: list[str], says: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = [a.replace("PORT", str(_free_port())) for a in argv]
+    assert cli.main(["sweep", *SMALL, *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith("nf-sitl sweep: error: ")
+    assert says.lower() in err.lower()
