@@ -1,0 +1,69 @@
+"""Benchmark: `nf-sitl sweep --workers K` against the serial sweep.
+
+    .venv/bin/python benchmarks/bench_sweep_parallel.py [--runs 100] [--big-runs 1000]
+        [--sweeps 10] [--n 8] [--duration 600]
+
+Issue targets: 2 workers give at least 1.8x the throughput of 1 (both on the process
+pool, ``--runs`` runs each); and a ``--big-runs``-run sweep on 2 workers takes at most
+0.6x the time of ``--sweeps`` sequential serial sweeps of ``--big-runs / --sweeps`` runs.
+Every timing includes the pool's start-up and the merge, as the command does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+from bridge.guidance import MissionConfig
+from sitl import parallel
+
+
+def sweep_s(executor: parallel.Executor, seeds: range, n: int, chunks: int, p: object) -> float:
+    assert isinstance(p, parallel.SweepParams)
+    tasks = parallel.plan(["nf"], [n], list(seeds), chunks)
+    t0 = time.perf_counter()
+    parallel.merge([res for _, res in sorted(executor(tasks, p), key=lambda d: d[0].part)])
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--runs", type=int, default=100)
+    ap.add_argument("--big-runs", type=int, default=1000)
+    ap.add_argument("--sweeps", type=int, default=10)
+    ap.add_argument("--n", type=int, default=8)
+    ap.add_argument("--duration", type=float, default=600.0)
+    ap.add_argument("--dt", type=float, default=0.05)
+    args = ap.parse_args()
+    params = parallel.SweepParams(MissionConfig(), args.duration, args.dt)
+    steps = round(args.duration / args.dt)
+    print(
+        f"setup: N={args.n} x {args.duration:g} s at dt={args.dt:g} ({steps} steps), nf, "
+        f"integrator; {platform.machine()}, {os.cpu_count()} cores, "
+        f"load avg (1/5/15 min) at start {' / '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
+
+    one = sweep_s(parallel.local(1), range(args.runs), args.n, 1, params)
+    two = sweep_s(parallel.local(2), range(args.runs), args.n, 2, params)
+    print(
+        f"throughput, {args.runs} runs: 1 worker {one:.1f} s, 2 workers {two:.1f} s: "
+        f"{one / two:.2f}x (target >= 1.8x)"
+    )
+
+    each = args.big_runs // args.sweeps
+    seq = 0.0
+    for i in range(args.sweeps):
+        seeds = range(i * each, (i + 1) * each)
+        seq += sweep_s(parallel.serial(), seeds, args.n, 1, params)
+    big = sweep_s(parallel.local(2), range(args.big_runs), args.n, 2, params)
+    print(
+        f"{args.big_runs} runs on 2 workers {big:.1f} s; {args.sweeps} sequential serial "
+        f"sweeps of {each} runs {seq:.1f} s: {big / seq:.2f}x the time (target <= 0.6x)"
+    )
+    print(f"load avg (1/5/15 min) at end {' / '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+if __name__ == "__main__":
+    main()
