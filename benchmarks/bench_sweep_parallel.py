@@ -4,8 +4,9 @@
         [--sweeps 10] [--n 8] [--duration 600]
 
 Issue targets: 2 workers give at least 1.8x the throughput of 1 (both on the process
-pool, ``--runs`` runs each); and a ``--big-runs``-run sweep on 2 workers takes at most
-0.6x the time of ``--sweeps`` sequential serial sweeps of ``--big-runs / --sweeps`` runs.
+pool: the same ``--runs``-run sweep, and ``--runs`` runs per worker); and a
+``--big-runs``-run sweep on 2 workers takes at most 0.6x the time of ``--sweeps``
+sequential serial sweeps of ``--big-runs / --sweeps`` runs.
 Every timing includes the pool's start-up and the merge, as the command does.
 """
 
@@ -48,8 +49,16 @@ def main() -> None:
     one = sweep_s(parallel.local(1), range(args.runs), args.n, 1, params)
     two = sweep_s(parallel.local(2), range(args.runs), args.n, 2, params)
     print(
-        f"throughput, {args.runs} runs: 1 worker {one:.1f} s, 2 workers {two:.1f} s: "
-        f"{one / two:.2f}x (target >= 1.8x)"
+        f"same sweep, {args.runs} runs: 1 worker {one:.1f} s, 2 workers {two:.1f} s: "
+        f"{one / two:.2f}x the throughput (target >= 1.8x)"
+    )
+    # The same work per worker (a chunk of --runs runs each): a smaller chunk pays the
+    # fixed per-step cost of a vectorised step over fewer runs, which the line above
+    # includes and this one does not.
+    twice = sweep_s(parallel.local(2), range(2 * args.runs), args.n, 2, params)
+    print(
+        f"same chunk, {args.runs} runs per worker: 2 workers {twice:.1f} s for "
+        f"{2 * args.runs} runs: {2 * one / twice:.2f}x the throughput of 1 (target >= 1.8x)"
     )
 
     each = args.big_runs // args.sweeps
