@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import socket
+import sys
 from collections.abc import Iterator
 
 import pytest
@@ -105,3 +106,13 @@ def test_bad_parallel_options_give_one_line(
     assert err.count("\n") == 1
     assert err.startswith("nf-sitl sweep: error: ")
     assert says.lower() in err.lower()
+
+
+def test_a_missing_dask_names_the_flag_and_the_extra(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # import fails, as uninstalled
+    assert cli.main(["sweep", *SMALL, "--scheduler", "tcp://127.0.0.1:8786"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "--scheduler" in err and "nf-tracking[cluster]" in err
