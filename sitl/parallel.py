@@ -21,6 +21,7 @@ Executors:
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
@@ -162,16 +163,52 @@ def connect(address: str, timeout_s: float) -> Any:
             "needs dask.distributed, which is not installed",
             "pip install 'nf-tracking[cluster]', or use --workers K on this machine",
         ) from None
+    fix = (
+        "start one with `dask scheduler` and workers with `dask worker tcp://HOST:8786`, "
+        "then pass --scheduler tcp://HOST:8786"
+    )
     try:
-        return Client(address, timeout=timeout_s)
-    except (OSError, TimeoutError, ValueError) as exc:
+        return _within(timeout_s + 1.0, lambda: Client(address, timeout=timeout_s))
+    except (OSError, TimeoutError) as exc:
         raise ConfigError(
             "--scheduler",
             address,
             f"no Dask scheduler answered within {timeout_s:g} s ({type(exc).__name__})",
-            "start one with `dask scheduler` and workers with `dask worker tcp://HOST:8786`, "
-            "then pass --scheduler tcp://HOST:8786",
+            fix,
         ) from None
+    except Exception as exc:
+        # A bad address (ValueError), TLS without a context (TypeError), or a peer that
+        # is not a Dask scheduler and sends bytes that do not decode (MemoryError, ...).
+        said = str(exc).splitlines()[0][:120] if str(exc) else ""
+        raise ConfigError(
+            "--scheduler",
+            address,
+            f"could not connect to a Dask scheduler ({type(exc).__name__}: {said})",
+            fix,
+        ) from None
+
+
+def _within(timeout_s: float, make: Callable[[], Any]) -> Any:
+    """``make()``, or TimeoutError after ``timeout_s``. Dask's own timeout covers the TCP
+    connect, not a peer that accepts and then says nothing; that one would hang. The
+    abandoned attempt is a daemon thread, which dies with the command."""
+    box: list[Any] = []
+
+    def attempt() -> None:
+        try:
+            box.append((True, make()))
+        except BaseException as exc:
+            box.append((False, exc))
+
+    thread = threading.Thread(target=attempt, name="dask-connect", daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    if not box:
+        raise TimeoutError(f"no answer in {timeout_s:g} s")
+    ok, value = box[0]
+    if not ok:
+        raise value
+    return value
 
 
 def cluster_threads(client: Any) -> int:

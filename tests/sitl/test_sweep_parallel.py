@@ -116,3 +116,17 @@ def test_a_missing_dask_names_the_flag_and_the_extra(
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert "--scheduler" in err and "nf-tracking[cluster]" in err
+
+
+def test_a_peer_that_accepts_and_says_nothing_times_out(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        port = silent.getsockname()[1]
+        argv = ["--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "1"]
+        assert cli.main(["sweep", *SMALL, *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "no Dask scheduler answered within 1 s" in err
