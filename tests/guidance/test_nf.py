@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -38,22 +38,39 @@ def phi_of_vehicle(q: np.ndarray, i: int, cfg: MissionConfig = CFG) -> float:
     st.sampled_from([2.0, 3.0]),
     st.sampled_from([0.0, 0.1, 1.0]),
 )
+@example(
+    np.array([[12.0, 0.0], [18.0, 0.0], [6.0, 0.0], [0.0, 50.0], [24.0, 0.0], [0.0, 0.0]]),
+    2.0,
+    0.0,
+)
 def test_analytic_gradient_equals_central_differences(
     q: np.ndarray, power: float, linear: float
 ) -> None:
     assume(len(q) == 1 or separated(q, 0.5))
     cfg = MissionConfig(spacing_power=power, spacing_linear=linear)
     f = team_field(q, np.zeros(2), cfg)
-    h = 1e-4
-    for i in range(len(q)):
+
+    def central(i: int, h: float) -> np.ndarray:
         numeric = np.zeros(2)
         for axis in range(2):
             plus, minus = q.copy(), q.copy()
             plus[i, axis] += h
             minus[i, axis] -= h
             numeric[axis] = (phi_of_vehicle(plus, i, cfg) - phi_of_vehicle(minus, i, cfg)) / (2 * h)
+        return numeric
+
+    for i in range(len(q)):
+        numeric = central(i, 1e-4)
         scale = max(1e-9, float(np.max(np.abs(numeric))))
-        np.testing.assert_allclose(f.grad_phi[i], numeric, rtol=1e-4, atol=1e-4 * scale + 1e-11)
+        # The quotient's own error, estimated from a second step: hypothesis found a
+        # vehicle exactly at a neighbour's hinge distance d_N, where the spacing term is
+        # C^1 but not C^2 (power 2). There the true gradient is 0, the quotient's error is
+        # O(h) (-8e-8 at h = 1e-4, twice that at 2e-4), and it, not the gradient, sets
+        # what "equal" can mean. Elsewhere the estimate is ~1e-12 and changes nothing.
+        fd_error = float(np.max(np.abs(numeric - central(i, 2e-4))))
+        np.testing.assert_allclose(
+            f.grad_phi[i], numeric, rtol=1e-4, atol=1e-4 * scale + 1e-11 + 2.0 * fd_error
+        )
 
 
 @given(st.integers(1, 10).flatmap(lambda n: arrays(np.float64, (n, 2), elements=coords)))
