@@ -65,9 +65,25 @@ def reversals(t_s: Array, vel_ne_m_s: Array) -> int:
     has = later < t.size
     a, b = v[has], v[later[has]]
     sa, sb = np.hypot(a[..., 0], a[..., 1]), np.hypot(b[..., 0], b[..., 1])
+    return int(np.count_nonzero(reversed_pairs(a, sa, b, sb)))
+
+
+_COS_REVERSAL = math.cos(math.radians(REVERSAL_ANGLE_DEG))
+
+
+def reversed_pairs(a: Array, sa: Array, b: Array, sb: Array) -> NDArray[np.bool_]:
+    """Which velocity pairs (a, b), speeds sa, sb, are reversals: both faster than 1 m/s
+    and cos(angle) = a.b / (|a||b|) below cos 120 deg (compared without dividing)."""
+    dot = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
     fast = (sa > REVERSAL_MIN_SPEED_M_S) & (sb > REVERSAL_MIN_SPEED_M_S)
-    cos = np.sum(a * b, axis=-1) / np.where(fast, sa * sb, 1.0)
-    return int(np.count_nonzero(fast & (cos < math.cos(math.radians(REVERSAL_ANGLE_DEG)))))
+    return np.asarray(fast & (dot < _COS_REVERSAL * sa * sb))
+
+
+def path_ratio(flown_m: float, best_m: float) -> float:
+    """Path flown over the optimal matching's; 1 for a team already in its slots."""
+    if best_m > 0:
+        return flown_m / best_m
+    return 1.0 if flown_m == 0 else math.inf
 
 
 def optimal_matching_distance_m(q0_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> float:
@@ -150,7 +166,6 @@ class StreamingSmoothness:
         self.reversals = np.zeros(runs, dtype=np.int64)
         self.path_m = np.zeros((runs, steps + 1))
         self.speed = np.zeros((runs, steps + 1, n), dtype=np.float32)
-        self._cos = math.cos(math.radians(REVERSAL_ANGLE_DEG))
 
     def feed(self, vel_ne_m_s: Array) -> None:
         k = self._k
@@ -168,10 +183,7 @@ class StreamingSmoothness:
         both faster than 1 m/s and cos(angle) = a.b / (|a||b|) below cos 120 deg."""
         if k >= self.lag > 0:
             old, so = self._ring[k % self.lag], self._ring_speed[k % self.lag]
-            dot = old[..., 0] * vel[..., 0] + old[..., 1] * vel[..., 1]
-            rev = (so > REVERSAL_MIN_SPEED_M_S) & (sp > REVERSAL_MIN_SPEED_M_S)
-            rev &= dot < self._cos * so * sp
-            self.reversals += rev.sum(axis=1)
+            self.reversals += reversed_pairs(old, so, vel, sp).sum(axis=1)
 
     def finish(
         self,
@@ -194,7 +206,7 @@ class StreamingSmoothness:
             end = self._k if tc is None else int(np.searchsorted(t_s, tc, side="right")) - 1
             flown = float(self.path_m[r, max(min(end, self._k), 0)])
             best = optimal_matching_distance_m(q0_ne_m[r], target_ne_m[r], cfg)
-            ratio = flown / best if best > 0 else (1.0 if flown == 0 else math.inf)
+            ratio = path_ratio(flown, best)
             # The speed of the last sample: the one of the step before it.
             speed = self.speed[r].astype(np.float64)
             speed[self._k] = speed[self._k - 1] if self._k else 0.0
@@ -221,6 +233,6 @@ def smoothness(
     end = t.size if t_conv_s is None else int(np.searchsorted(t, t_conv_s, side="right"))
     best = optimal_matching_distance_m(q[0], np.asarray(target_ne_m, dtype=np.float64), cfg)
     flown = path_length_m(q[: max(end, 1)])
-    ratio = flown / best if best > 0 else (1.0 if flown == 0 else math.inf)
+    ratio = path_ratio(flown, best)
     held, settled = hold_metrics(t, speed, ok)
     return Smoothness(reversals(t, v), ratio, held, settled)
