@@ -37,6 +37,7 @@ from bridge.flightlog.plot import plot_analysis
 from bridge.flightlog.reader import read_log
 from bridge.flightlog.writer import FlightLogWriter
 from bridge.frames import MissionFrame
+from bridge.mavlink.link import parse_url
 from bridge.teamview import FlightTracker, Status
 from mock_autopilot.dynamics import PRESETS
 from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
@@ -186,9 +187,10 @@ async def fly(
         loop.add_signal_handler(sig, stop_requested.set)
     transport, _ = await loop.create_datagram_endpoint(lambda: GcsProtocol(tracker), sock=gcs_sock)
     sup = Supervisor(run_dir, stderr_echo(verbose))
+    judge_links = [parse_url(url) for url in judges]
     feeds = [
-        asyncio.create_task(tcp_feed(*_host_port(url), tracker), name=f"judge {url}")
-        for url in judges
+        asyncio.create_task(tcp_feed(link.host, link.port, tracker), name=f"judge {link}")
+        for link in judge_links
     ]
     try:
         for spec in plan.autopilots:
@@ -320,11 +322,6 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
 def _autopilot_name(summary: dict[str, Any]) -> str:
     sim = summary.get("sim", "mock")
     return f"mock {summary['personality']}" if sim == "mock" else f"{sim} SITL"
-
-
-def _host_port(url: str) -> tuple[str, int]:
-    host, _, port = url.partition(":")[2].rpartition(":")
-    return host, int(port)
 
 
 def plan_autopilots(

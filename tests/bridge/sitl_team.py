@@ -23,6 +23,7 @@ from bridge_fleet import BIN, HOME, GcsListener, Mission, Sample, default_missio
 
 from bridge.mavlink.autopilots import AUTOPILOTS
 from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.link import parse_url
 from sitl.firmware import ENV_VARS, FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
 from sitl.plan import watchdog_args
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
@@ -152,7 +153,7 @@ class SitlTeam:
 
     def start_watcher(self) -> None:
         if self.sim == "ardupilot":
-            ports = {v.sysid: int(v.judge.rpartition(":")[2]) for v in self.vehicles if v.judge}
+            ports = {v.sysid: parse_url(v.judge).port for v in self.vehicles if v.judge}
             self.watcher = TcpWatcher(ports)
 
     def bridge_argv(self, i: int, *extra: str) -> list[str]:
