@@ -39,6 +39,7 @@ from bridge.drift import DriftEstimator
 from bridge.errors import BridgeError, ConfigError
 from bridge.frames import MissionFrame, yaw_towards_rad
 from bridge.guidance import NFStep, nf_step
+from bridge.guidance.shaping import CommandShaper
 from bridge.mavlink.autopilots import MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW, is_armed
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.commands import CommandSender
@@ -151,6 +152,9 @@ class Daemon:
             DriftEstimator(cfg.drift_tau_s, cfg.drift_max_m_s) if cfg.drift_compensation else None
         )
         self._nf_sent = False  # the setpoint in force is a guidance one
+        # The shaped law's acceleration and closing-speed limits (bridge/guidance/shaping.py).
+        self.shaper = CommandShaper(cfg.mission) if cfg.mission.law == "shaped" else None
+        self._shaped_at_s: float | None = None
         self._drift_at_s = -math.inf
         # Commanding.
         self.commanding = True  # False once taken over / link lost / ended
@@ -392,6 +396,9 @@ class Daemon:
             self._nf_sent = False
             if self.drift is not None:
                 self.drift.reset()
+            if self.shaper is not None:
+                self.shaper.reset()
+                self._shaped_at_s = None
         return None if sp is None else (sp[0], sp[1])
 
     def _compensate(self, vel_ne_m_s: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -445,7 +452,14 @@ class Daemon:
                 neighbour_ids=[p.sysid for p in self.peers.members()],
                 obstacles_ne_m=obstacles, obstacle_ids=[p.sysid for p in self.peers.lost()],
             )  # fmt: skip
-        vel_ne = self._compensate(np.asarray(step.vel_ne_m_s, dtype=np.float64))
+        vel_ne = np.asarray(step.vel_ne_m_s, dtype=np.float64)
+        if self.shaper is not None:
+            dt = 0.0 if self._shaped_at_s is None else now - self._shaped_at_s
+            self._shaped_at_s = now
+            others = np.concatenate([np.reshape(nb, (-1, 2)), np.reshape(obstacles, (-1, 2))])
+            valid = np.ones(others.shape[0], dtype=bool)
+            vel_ne = self.shaper.step(vel_ne, self.own_ne_m, others, valid, dt)
+        vel_ne = self._compensate(vel_ne)
         vel = np.array([vel_ne[0], vel_ne[1], self._vz()], dtype=np.float64)
         vel = limit_velocity(vel, self.cfg.mission.max_speed_m_s, self.cfg.climb_speed_m_s)
         return vel, self._yaw(), True

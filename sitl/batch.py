@@ -2,8 +2,10 @@
 
 Vectorised over runs and vehicles (no Python loop over vehicles or runs per step), no
 MAVLink. The guidance law is evaluated every ``dt`` on the positions the vehicles
-report and its velocity command held for the step. The vehicles follow it as the
-mock's model ``dynamics`` does (``mock_autopilot.dynamics``, the same presets):
+report and its velocity command held for the step; with the shaped law (the default)
+the command goes through the same ``shaping.CommandShaper`` as the bridge's. The
+vehicles follow it as the mock's model ``dynamics`` does (``mock_autopilot.dynamics``,
+the same presets):
 
 * ``integrator`` (default): single-integrator vehicles q' = u (paper eq. 1), forward
   Euler, exactly as before;
@@ -41,6 +43,7 @@ from bridge.guidance.metrics import (
     summarize,
 )
 from bridge.guidance.nf import team_velocity
+from bridge.guidance.shaping import CommandShaper
 from bridge.guidance.smoothness import Smoothness, StreamingSmoothness, criteria_series
 from mock_autopilot.dynamics import Wander, XYState, advance_xy, preset
 
@@ -210,6 +213,9 @@ def simulate(
     seen = q
     trk = None if tracking is None else tracking.start(seeds, n, cfg, t)
     smooth = StreamingSmoothness(runs, n, steps, dt_s)
+    shaped = method in ("nf", "dnf") and law_cfg.law == "shaped"
+    shaper = CommandShaper(law_cfg) if shaped else None
+    apart = ~np.eye(n, dtype=bool)
     spacing = np.empty((runs, steps + 1))
     tgt0 = tgt
     for k in range(steps + 1):
@@ -234,6 +240,8 @@ def simulate(
         if k == steps:
             break
         u = law(seen, tgt, law_cfg) if trk is None else trk.command(k, seen, law, law_cfg)
+        if shaper is not None:
+            u = shaper.step(u, seen, np.broadcast_to(seen[:, None], (runs, n, n, 2)), apart, dt_s)
         if model.instant:
             disp = dt_s * u
         else:

@@ -40,7 +40,8 @@ from bridge.guidance.metrics import (
     radial_error,
     spacing_error_deg,
 )
-from bridge.guidance.nf import field, speed_scheduled, team_velocity
+from bridge.guidance.nf import command, field, team_velocity
+from bridge.guidance.shaping import CommandShaper
 from sitl.batch import parse_counts, parse_seeds, seeded_start
 from sitl.sweep import add_batch_arguments
 
@@ -103,6 +104,8 @@ def simulate_vanish(
     d_min = np.full(runs, math.inf)
     eta_rest = np.empty((runs, steps - k_vanish + 1))
     rad_rest = np.empty_like(eta_rest)
+    shaper = CommandShaper(cfg) if cfg.law == "shaped" else None
+    apart = ~np.eye(n, dtype=bool)
     for k in range(steps + 1):
         d_min = np.minimum(d_min, min_pair_distance_m(q))
         if k >= k_vanish:
@@ -115,11 +118,18 @@ def simulate_vanish(
             break
         if k < k_vanish:
             v = team_velocity(q, tgt, cfg)
+            if shaper is not None:
+                v = shaper.step(v, q, np.broadcast_to(q[:, None], (runs, n, n, 2)), apart, dt_s)
         else:
             others = np.broadcast_to(q[:, None], (runs, n - 1, n, 2))
             f = field(q[:, 1:], others, seen, tgt[:, None], n - 1, cfg, spacing=team)
             v = np.zeros_like(q)
-            v[:, 1:] = speed_scheduled(f.descent, f.goal_distance_m, cfg)
+            v[:, 1:] = command(f, q[:, 1:], tgt[:, None], n - 1, cfg)
+            if shaper is not None:
+                last = shaper.last
+                flying = CommandShaper(cfg, None if last is None else last[:, 1:])
+                v[:, 1:] = flying.step(v[:, 1:], q[:, 1:], others, seen, dt_s)
+                shaper.last = v.copy()
         q = q + dt_s * v
     t_rest: Array = np.arange(steps - k_vanish + 1, dtype=np.float64) * dt_s
     out = []

@@ -167,6 +167,9 @@ def mission_config(
     for f in fields(MissionConfig):
         if f.name in merged:
             value = merged[f.name]
+            if value is None or f.name == "law":
+                kwargs[f.name] = value  # spacing_linear None: the default; law: a name
+                continue
             try:
                 kwargs[f.name] = float(value)
             except (TypeError, ValueError):

@@ -16,6 +16,9 @@ from bridge.errors import ConfigError
 # obstacle term would then fight the spacing term forever.
 MIN_CHORD_OVER_COLLISION = 2.0
 
+#: Control laws: "shaped" (bridge/guidance/shaping.py) and "unit", the first law.
+LAWS = ("shaped", "unit")
+
 
 def slot_angle_rad(n: int) -> float:
     """theta_N, the bearing gap between adjacent D-optimal slots (guidance.md Sec. 3).
@@ -44,8 +47,15 @@ class MissionConfig:
 
     Sensor model (guidance.md Sec. 2): sigma = b1 (b2 - r)^2 + sigma0.
     Navigation function (Sec. 3): phi = gamma / (gamma^k + G)^(1/k).
-    Control law: u = -grad phi / |grad phi| * min(v_max, L / tau), L the remaining
-    distance to the goal in metres (see ``nf.py`` for why not phi / phi_eps).
+    Control law (``law``): ``"shaped"`` (default, ``bridge/guidance/shaping.py``) scales
+    the NF's descent direction into metres and flies it with an acceleration-limited,
+    closing-speed-limited command; ``"unit"`` is the first law,
+    u = -grad phi / |grad phi| * min(v_max, L / tau), kept for comparison.
+    ``spacing_linear`` None (default) weighs the spacing hinge like the radial term near
+    the goal, eps = (d_N / b2)^2; a number fixes eps (the unit law used 0.1).
+    ``accel_m_s2`` bounds the command's acceleration; ``response_s`` is the vehicle's
+    velocity lag plus the age of the positions it is flown on, the margin the
+    closing-speed limit keeps for it (docs/guidance.md, "Shaped command").
     """
 
     radius_m: float = 50.0
@@ -55,14 +65,23 @@ class MissionConfig:
     k: float = 2.0
     kappa: float = 1.0
     spacing_power: float = 3.0
-    spacing_linear: float = 0.1
-    tau_s: float = 1.0
+    spacing_linear: float | None = None
+    tau_s: float = 0.7
     b1: float = 0.1
     sigma0_m2: float = 1.0
+    law: str = "shaped"
+    accel_m_s2: float = 1.7
+    response_s: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            raise ConfigError(
+                "law", self.law, "unknown control law", f"use one of {', '.join(LAWS)}"
+            )
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "law" or (f.name == "spacing_linear" and value is None):
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ConfigError(f.name, value, "must be a number")
             if not math.isfinite(value):
@@ -72,6 +91,7 @@ class MissionConfig:
             "collision_radius_m",
             "max_speed_m_s",
             "tau_s",
+            "accel_m_s2",
             "b1",
             "sigma0_m2",
         )
@@ -86,8 +106,12 @@ class MissionConfig:
                 self.spacing_power,
                 "must be 2 or 3 (the one-sided hinge ((d_N^2 - d^2) / d_N^2)^p)",
             )
-        if self.spacing_linear < 0:
-            raise ConfigError("spacing_linear", self.spacing_linear, "must be >= 0")
+        if self.spacing_linear is not None and self.spacing_linear < 0:
+            raise ConfigError(
+                "spacing_linear", self.spacing_linear, "must be >= 0, or None for (d_N / b2)^2"
+            )
+        if self.response_s < 0:
+            raise ConfigError("response_s", self.response_s, "must be >= 0 seconds")
         if self.k <= 1:
             raise ConfigError("k", self.k, "must be > 1", "the usual choice is 2")
         if self.sensing_radius_m <= self.collision_radius_m:
@@ -113,6 +137,16 @@ class MissionConfig:
                 f"must exceed collision_radius_m={self.collision_radius_m}",
             )
 
+    def spacing_eps(self, n: int) -> float:
+        """eps of the hinge's square term for a team of n: ``spacing_linear``, or by
+        default (d_N / b2)^2, which makes gamma ~ (4 / b2^2) (e_r^2 + kappa sum h^2) near
+        the goal (radial and spacing errors in metres weigh the same)."""
+        if self.spacing_linear is not None:
+            return self.spacing_linear
+        if n < 2:
+            return 0.0
+        return (slot_chord_m(n, self.radius_m) / self.radius_m) ** 2
+
     def max_team_size(self) -> int:
         """Largest N whose adjacent-slot chord is comfortably larger than delta_1."""
         n = 1
@@ -137,3 +171,11 @@ class MissionConfig:
                 f"the largest team that fits this radius is {self.max_team_size()}, "
                 "or increase radius_m",
             )
+
+
+def unit_law(cfg: MissionConfig) -> MissionConfig:
+    """The first control law with its own settings (unit direction, L / tau with
+    tau = 1 s, eps = 0.1): the "before" of every before/after comparison."""
+    from dataclasses import replace
+
+    return replace(cfg, law="unit", tau_s=1.0, spacing_linear=0.1)

@@ -22,15 +22,19 @@ The positive prefactor does not change the direction, so the control law uses th
 bracket D_i = G grad gamma - (gamma/k) grad G directly; far from the goal phi is
 flat near 1 and the prefactor alone would underflow the raw gradient.
 
-Control law (guidance.md Sec. 3 suggests speed v_max min(1, phi / phi_eps)):
+Control law. The default (``law = "shaped"``) is ``shaping.py``'s: D_i scaled into
+metres, its tangential part stretched, a square-root speed profile, then an
+acceleration limit and a closing-speed limit. The first law (``law = "unit"``, kept
+for comparison; guidance.md Sec. 3 suggests speed v_max min(1, phi / phi_eps)):
 
     u_i = -D_i / |D_i| * min(v_max, L_i / tau)
     L_i = sqrt((r_i - b2)^2 + kappa sum_j h(d_ij)^2),   h = max(0, d_N - d) (N >= 3),
                                                      h = d_N - d          (N = 2)
 
-p = 3 (``spacing_power``) is the reference hinge; the small square term (``spacing_linear``
-eps = 0.1) keeps the spacing gradient linear in the error close to the goal. Without it
-the spacing gradient vanishes like the square of the error while the radial one is
+p = 3 (``spacing_power``) is the reference hinge; the square term (eps,
+``MissionConfig.spacing_eps``: (d_N / b2)^2 by default, 0.1 with the unit law) keeps
+the spacing gradient linear in the error close to the goal. Without it the spacing
+gradient vanishes like the square of the error while the radial one is
 linear, so centimetres of position quantisation or noise in r_i outweigh a metre of
 spacing error in the direction D_i and the last degree of spacing takes tens of seconds
 in flight (docs/guidance.md has the measurements). Far from the goal u^3 dominates, so
@@ -50,6 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.guidance.config import MissionConfig, slot_chord_m
+from bridge.guidance.shaping import metric_velocity
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -121,7 +126,7 @@ def field(
             h = np.where(team, dn - np.sqrt(dist2), 0.0)
         else:
             u = np.where(team & (u > 0.0), u, 0.0)
-            p, eps = cfg.spacing_power, cfg.spacing_linear
+            p, eps = cfg.spacing_power, cfg.spacing_eps(n_team)
             s, ds_du = u**p + eps * u**2, p * u ** (p - 1) + 2.0 * eps * u
             h = np.where(team, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
         gamma = gamma + cfg.kappa * s.sum(axis=-1)
@@ -189,10 +194,21 @@ def team_field(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> NFField
     return field(q_ne_m, others, valid, target_ne_m[..., None, :], n, cfg)
 
 
+def command(
+    f: NFField, own_ne_m: Array, target_ne_m: Array, n_team: int, cfg: MissionConfig
+) -> Array:
+    """The memoryless velocity of ``cfg.law`` from a field: the shaped law's metric
+    velocity (``shaping.metric_velocity``; its slew and closing-speed limit are
+    ``shaping.CommandShaper``'s), or the unit law's -D/|D| min(v_max, L / tau)."""
+    if cfg.law == "unit":
+        return speed_scheduled(f.descent, f.goal_distance_m, cfg)
+    return metric_velocity(f.descent, own_ne_m, target_ne_m, n_team, cfg)
+
+
 def team_velocity(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:
-    """Commanded velocities (..., N, 2) of a fully connected team."""
+    """Memoryless commanded velocities (..., N, 2) of a fully connected team."""
     f = team_field(q_ne_m, target_ne_m, cfg)
-    return speed_scheduled(f.descent, f.goal_distance_m, cfg)
+    return command(f, q_ne_m, np.asarray(target_ne_m)[..., None, :], q_ne_m.shape[-2], cfg)
 
 
 @dataclass(frozen=True)
@@ -231,7 +247,7 @@ def nf_step(
     valid = np.ones(others.shape[0], dtype=bool)
     team = np.arange(others.shape[0]) < nbrs.shape[0]
     f = field(own, others, valid, target, n_team, cfg, spacing=team)
-    vel = speed_scheduled(f.descent, f.goal_distance_m, cfg)
+    vel = command(f, own, target, n_team, cfg)
     return NFStep(
         vel_ne_m_s=vel,
         phi=float(f.phi),

@@ -276,7 +276,9 @@ class Fleet:
         return m if ok else None
 
     def min_distance_over_run_m(self, sysids: list[int], after_t_s: float = 0.0) -> float:
-        """Smallest pair distance over the run, each vehicle's latest sample at every time."""
+        """Smallest horizontal pair distance over the run among the vehicles in the air
+        (above 1 m), each vehicle's latest sample at every time: one still on the ground
+        before its bridge starts is no collision partner for one flying 10 m over it."""
         assert self.gcs is not None and self.mission is not None
         f = self.mission.frame
         with self.gcs.lock:
@@ -286,6 +288,9 @@ class Fleet:
         best = float("inf")
         for t, s, smp in events:
             cur[s] = f.to_ne_m(smp.lat_deg, smp.lon_deg)
+            if smp.rel_alt_m < 1.0:
+                del cur[s]
+                continue
             if t < after_t_s or len(cur) < 2:
                 continue
             others = [p for k, p in cur.items() if k != s]

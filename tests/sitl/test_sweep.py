@@ -11,6 +11,7 @@ import pytest
 
 from bridge.guidance import MissionConfig, nf_step
 from bridge.guidance.metrics import trajectory_metrics
+from bridge.guidance.shaping import CommandShaper
 from mock_autopilot.dynamics import PRESETS, Wander, XYState, advance_xy
 from sitl.batch import seeded_start, simulate
 
@@ -44,15 +45,23 @@ def test_seeded_starts_are_deterministic_in_the_box_and_separated() -> None:
     assert d.min() >= 10.0
 
 
+def _per_vehicle(q: np.ndarray, shapers: list[CommandShaper], dt: float) -> np.ndarray:
+    """Each vehicle's own law and own command shaper, as each bridge flies it."""
+    out = []
+    for i, shaper in enumerate(shapers):
+        others = np.delete(q, i, 0)
+        want = nf_step(q[i], others, np.zeros(2), CFG).vel_ne_m_s
+        out.append(shaper.step(want, q[i], others, np.ones(len(others), dtype=bool), dt))
+    return np.stack(out)
+
+
 def test_batch_equals_per_vehicle_law_and_trajectory_metrics() -> None:
     # The vectorised batch must be the decentralized law, vehicle by vehicle.
     res = simulate("nf", 4, [3], CFG, duration_s=20.0, dt_s=0.05, record_every=1)
     q = seeded_start(3, 4, CFG)
+    shapers = [CommandShaper(CFG) for _ in range(4)]
     for _ in range(400):
-        v = np.stack(
-            [nf_step(q[i], np.delete(q, i, 0), np.zeros(2), CFG).vel_ne_m_s for i in range(4)]
-        )
-        q = q + 0.05 * v
+        q = q + 0.05 * _per_vehicle(q, shapers, 0.05)
     np.testing.assert_allclose(res.final_ne_m[0], q, atol=1e-9)
     assert res.trajectories is not None
     m = trajectory_metrics(res.t_s, res.trajectories[0], np.zeros(2), CFG)
@@ -114,18 +123,18 @@ def test_batch_flies_the_mock_models_and_judges_reported_or_true_positions() -> 
     assert ideal.records()[0]["dynamics"] == "integrator"
     assert ardu.records()[0]["dynamics"] == "arducopter-sitl"
     assert ideal.trajectories is not None and ardu.trajectories is not None
-    # The first step: the vehicles start at rest and accelerate at 2.85 m/s^2 at most,
-    # where the integrator moves off at the commanded 5 m/s at once.
+    # The first step: the command starts at rest and grows by accel_m_s2 dt a step; the
+    # integrator flies it at once, ArduCopter's model lags it.
     step_ideal = np.linalg.norm(ideal.trajectories[:, 1] - ideal.trajectories[:, 0], axis=-1)
     step_ardu = np.linalg.norm(ardu.trajectories[:, 1] - ardu.trajectories[:, 0], axis=-1)
-    assert step_ideal.max() == pytest.approx(5.0 * 0.05)
-    assert step_ardu.max() <= 0.5 * PRESETS["arducopter-sitl"].accel_max_m_s2 * 0.05**2 + 1e-12
+    assert step_ideal.max() == pytest.approx(CFG.accel_m_s2 * 0.05 * 0.05)
+    assert 0.0 < step_ardu.max() < step_ideal.max()
     # Exactly the model's closed form, step by step, under the same law.
     q = seeded_start(0, 3, CFG)
     xy = XYState.at_rest((3,))
+    shapers = [CommandShaper(CFG) for _ in range(3)]
     for _ in range(20):
-        u = np.stack([nf_step(q[i], np.delete(q, i, 0), np.zeros(2), CFG).vel_ne_m_s
-                      for i in range(3)])  # fmt: skip
+        u = _per_vehicle(q, shapers, 0.05)
         xy, disp = advance_xy(PRESETS["arducopter-sitl"], xy, u, 0.05)
         q = q + disp
     np.testing.assert_allclose(ardu.trajectories[0, 20], q, atol=1e-9)
