@@ -202,7 +202,7 @@ def command(
     ``shaping.CommandShaper``'s), or the unit law's -D/|D| min(v_max, L / tau)."""
     if cfg.law == "unit":
         return speed_scheduled(f.descent, f.goal_distance_m, cfg)
-    return metric_velocity(f.descent, own_ne_m, target_ne_m, n_team, cfg)
+    return metric_velocity(f.descent, f.obstacle, own_ne_m, target_ne_m, n_team, cfg)
 
 
 def team_velocity(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:

@@ -8,6 +8,8 @@ the measurements behind every choice):
    (gamma / k) grad G is scaled into metres, w = (b2^2 / 8) D_i: near the goal, with the
    isotropic hinge weight eps = (d_N / b2)^2 (``MissionConfig.spacing_eps``),
    gamma ~ (4 / b2^2) (e_r^2 + kappa sum h^2), so w is the error still to go in metres.
+   The goal's radial part is taken as G (r - b2) r_hat everywhere (its gradient form
+   vanishes at the target, where a vehicle would stall).
    Its tangential part is stretched by beta_N = 1 / cos(theta_N / 2): a neighbour's
    spacing push acts along the chord, which meets the circle at theta_N / 2, and only
    its tangential share moves a vehicle along the circle. The speed follows w with a
@@ -65,13 +67,28 @@ def speed_profile(error_m: Array, cfg: MissionConfig) -> Array:
 
 
 def metric_velocity(
-    descent: Array, own_ne_m: Array, target_ne_m: Array, n_team: int, cfg: MissionConfig
+    descent: Array,
+    obstacle: Array,
+    own_ne_m: Array,
+    target_ne_m: Array,
+    n_team: int,
+    cfg: MissionConfig,
 ) -> Array:
-    """Part 1: the memoryless command (..., 2) from the descent direction D_i (..., 2)."""
-    w = (cfg.radius_m**2 / 8.0) * np.asarray(descent, dtype=np.float64)
+    """Part 1: the memoryless command (..., 2) from the descent direction D_i (..., 2)
+    and the obstacle term G_i (...,)."""
+    b2 = cfg.radius_m
     rel = np.asarray(own_ne_m, dtype=np.float64) - target_ne_m
     r = np.linalg.norm(rel, axis=-1, keepdims=True)
     radial = rel / np.where(r > 0.0, r, 1.0)
+    # The goal's radial part of D, G grad rho^2 = G (4 rho / b2^2) (q - x), in metres is
+    # G rho r / 2: r - b2 near the circle, but -r / 2 -> 0 towards the target, where a
+    # vehicle would stall (N = 6: the centre is d_N from every slot, so no hinge pushes
+    # it out either). It is replaced by G (r - b2) r_hat, the same sign everywhere.
+    g = np.asarray(obstacle, dtype=np.float64)[..., None]
+    rho = (r * r - b2 * b2) / (b2 * b2)
+    goal_radial = g * (4.0 * rho / (b2 * b2)) * rel
+    w = (b2 * b2 / 8.0) * (np.asarray(descent, dtype=np.float64) - goal_radial)
+    w = w + g * (r - b2) * radial
     w_r = np.sum(w * radial, axis=-1, keepdims=True) * radial
     w = w_r + tangential_gain(n_team) * (w - w_r)
     e = np.linalg.norm(w, axis=-1, keepdims=True)

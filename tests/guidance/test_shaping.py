@@ -130,7 +130,8 @@ def test_tangential_gain_restores_the_chord_push_along_the_circle() -> None:
     assert tangential_gain(1) == 1.0
     # A zero direction (a vehicle at its goal) gives a zero command, never NaN.
     np.testing.assert_array_equal(
-        metric_velocity(np.zeros(2), np.array([50.0, 0.0]), np.zeros(2), 3, CFG), (0.0, 0.0)
+        metric_velocity(np.zeros(2), np.ones(()), np.array([50.0, 0.0]), np.zeros(2), 3, CFG),
+        (0.0, 0.0),
     )
 
 
@@ -182,3 +183,20 @@ def test_a_margin_short_of_the_vehicles_lag_lets_them_collide(response_s, below_
     # ... and so does a limit that leaves too little for the lag and the positions' age.
     short = replace(CFG, response_s=response_s)
     assert _fly_at_each_other(short, shaped=True) < CFG.collision_radius_m - below_m
+
+
+def test_a_vehicle_near_the_target_leaves_it_at_speed() -> None:
+    # The gradient form of the radial term vanishes at the target; the shaped law uses
+    # the radial error in metres instead, so a vehicle there is not left crawling.
+    u = team_velocity(np.array([[1.0, 0.0]]), np.zeros(2), CFG)[0]
+    assert u[0] == pytest.approx(CFG.max_speed_m_s) and abs(u[1]) < 1e-12
+
+
+def test_six_vehicles_with_one_starting_near_the_target_all_reach_the_circle() -> None:
+    # Seed 14, N = 6: one vehicle passes close to the target, which is d_N = b2 from
+    # every slot, so no spacing hinge pushes it out; with the gradient form of the radial
+    # term it stayed there (eta_D 0.960, radial error 1.0 after 600 s).
+    from sitl.batch import simulate
+
+    (m,) = simulate("nf", 6, [14], CFG, duration_s=200.0).metrics
+    assert m.success and m.radial_error < 0.01
