@@ -25,6 +25,7 @@ from bridge.config import (
 )
 from bridge.errors import BridgeError, ConfigError
 from bridge.guidance import MissionConfig
+from bridge.guidance.config import LAWS
 
 EXIT_CONFIG = 2
 
@@ -82,6 +83,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     m.add_argument(
         "--max-speed", type=float, metavar="M_S", help="horizontal speed limit (default 5)"
+    )
+    m.add_argument(
+        "--law",
+        choices=LAWS,
+        help="control law: shaped (default: NF direction in metres, acceleration- and "
+        "closing-speed-limited, docs/guidance.md) or unit (the first law, for comparison; "
+        "scenario [guidance] law)",
+    )
+    m.add_argument(
+        "--accel",
+        type=float,
+        metavar="M_S2",
+        help="shaped law: the command's acceleration limit (default 1.5; below the "
+        "vehicle's own, and below 1.73 so that no command reverses)",
     )
     m.add_argument(
         "--origin",
@@ -243,7 +258,7 @@ _SIMPLE = {
     "connect": "connect",
 }
 _GUIDANCE = {"radius": "radius_m", "collision_radius": "collision_radius_m",
-             "max_speed": "max_speed_m_s"}  # fmt: skip
+             "max_speed": "max_speed_m_s", "law": "law", "accel": "accel_m_s2"}  # fmt: skip
 
 
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:

@@ -434,7 +434,7 @@ class Daemon:
             return np.zeros(3), self._yaw(), False
         if kind is SetpointKind.CLIMB:
             return np.array([0.0, 0.0, self._vz()]), self._yaw(), False
-        nb = self.peers.positions_ne_m()
+        nb = self.peers.positions_ne_m(now)
         n_team = len(nb) + 1
         if n_team != self._team_checked:
             self._team_checked = n_team

@@ -22,6 +22,8 @@ from numpy.typing import NDArray
 # A datagram whose time_boot_ms is older than the newest one by less than this is a
 # reordered duplicate; further back it is a peer that rebooted, which we accept.
 REORDER_WINDOW_MS = 5000
+# Peer positions are carried forward with their velocity by at most this much.
+EXTRAPOLATE_MAX_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -105,9 +107,20 @@ class PeerTable:
         """Peers that fell silent and are still avoided, by system id."""
         return [self._lost[s] for s in sorted(self._lost)]
 
-    def positions_ne_m(self) -> NDArray[np.float64]:
-        """Neighbour positions, shape (M, 2), M >= 0, ordered by system id."""
-        return _stack(self.members())
+    def positions_ne_m(self, now_s: float | None = None) -> NDArray[np.float64]:
+        """Neighbour positions, shape (M, 2), M >= 0, ordered by system id.
+
+        With ``now_s`` each is carried forward with its reported velocity from when it
+        was heard to now, at most ``EXTRAPOLATE_MAX_S``: a report is up to 1 / peer rate
+        old when the guidance uses it (0.1 s at 10 Hz, 0.5 m at 5 m/s).
+        """
+        members = self.members()
+        q = _stack(members)
+        if now_s is None or not members:
+            return q
+        age = np.array([min(max(now_s - p.heard_at_s, 0.0), EXTRAPOLATE_MAX_S) for p in members])
+        vel = np.stack([p.vel_ned_m_s[:2] for p in members]).astype(np.float64)
+        return np.asarray(q + vel * age[:, None])
 
     def obstacles_ne_m(self) -> NDArray[np.float64]:
         """Last reported positions of the lost peers, shape (K, 2), by system id."""

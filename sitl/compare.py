@@ -4,8 +4,9 @@
 
 Writes docs/results.md (markdown tables) and docs/figures/comparison.png
 (trajectories of 5 vehicles for each method from the same start, and eta_D over
-time). Same seeded starts, v_max and dt for every method. The last section flies NF on
-the mock's vehicle models fitted to real firmware (``--dynamics``).
+time). Same seeded starts, v_max and dt for every method. The later sections fly NF on
+the mock's vehicle models fitted to real firmware (``--dynamics``), with the shaped law
+(the default) and with the first, unit law (``MissionConfig.law``; docs/guidance.md).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from bridge.guidance import MissionConfig
+from bridge.guidance.config import unit_law
 from sitl.batch import BatchResult, parse_counts, parse_seeds, simulate
 from sitl.estimate_report import BEGIN as ESTIMATE_BEGIN
 from sitl.sweep import summary_row
@@ -31,11 +33,17 @@ from sitl.sweep import summary_row
 MODEL_NOTE = (
     "`nf-sitl sweep --dynamics px4-sih | arducopter-sitl` (docs/mock_autopilot.md, "
     '"Vehicle models"): the same starts, flown by the mock\'s models of PX4 v1.16 SIH and '
-    "ArduCopter 4.7 SITL instead of q' = u; the guidance law unchanged. PX4's reported "
+    "ArduCopter 4.7 SITL instead of q' = u; the same law (the shaped one). PX4's reported "
     'positions wander by about 1.4 m (as the firmware\'s do at hover); "reported" judges '
     'the metrics on those, as `nf-sitl fly` judges a real firmware\'s flight, "truth" on '
     "where the vehicles really are. ArduCopter's model has no position noise, so the two "
     "are equal there. The integrator rows are the NF sweep above.\n\n"
+)
+
+UNIT_NOTE = (
+    "The same starts under the first control law (`law = \"unit\"`: unit NF direction, "
+    "speed min(v_max, L / tau), tau = 1 s, eps = 0.1; `bridge.guidance.config.unit_law`), "
+    "the before of docs/guidance.md, \"Shaped command\".\n\n"
 )
 
 LABELS = {
@@ -55,8 +63,9 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| method | N | success | eta_D median | spacing error median / max (deg) | "
         "min distance (m) | collisions | converged | T_conv median (s) | "
-        "T_conv/T_lb median / max | no reversal | path_ratio median | settled |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "T_conv/T_lb median / max | no reversal | path_ratio median | settled | "
+        "held_speed_m_s median |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = [
         f"| {r['method']} | {r['n']} | {r['success']}/{r['runs']} | {r['eta_d_median']:.4f} | "
@@ -64,7 +73,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
         f"{r['min_distance_m']:.2f} | {r['collisions']} | {r['converged']}/{r['runs']} | "
         f"{_fmt(r['t_conv_s_median'], 1)} | {_fmt(r['ratio_median'])} / {_fmt(r['ratio_max'])} | "
         f"{r['no_reversals']}/{r['runs']} | {_fmt(r['path_ratio_median'])} | "
-        f"{r['settled']}/{r['runs']} |"
+        f"{r['settled']}/{r['runs']} | {_fmt(r['held_speed_median'], 3)} |"
         for r in rows
     ]
     return head + "\n".join(lines) + "\n"
@@ -80,8 +89,8 @@ def model_table(results: list[BatchResult]) -> str:
         "| vehicle model | judged on | N | success | eta_D median | radial error median / "
         "max (%) | spacing error median / max (deg) | min distance (m) | collisions | "
         "converged | T_conv median (s) | T_conv/T_lb median / max | no reversal | "
-        "path_ratio median | settled |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "path_ratio median | settled | held_speed_m_s median |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = []
     for res in results:
@@ -94,17 +103,23 @@ def model_table(results: list[BatchResult]) -> str:
             f"{r['min_distance_m']:.2f} | {r['collisions']} | {r['converged']}/{r['runs']} | "
             f"{_fmt(r['t_conv_s_median'], 1)} | {_fmt(r['ratio_median'])} / "
             f"{_fmt(r['ratio_max'])} | {r['no_reversals']}/{r['runs']} | "
-            f"{_fmt(r['path_ratio_median'])} | {r['settled']}/{r['runs']} |"
+            f"{_fmt(r['path_ratio_median'])} | {r['settled']}/{r['runs']} | "
+            f"{_fmt(r['held_speed_median'], 3)} |"
         )
     return head + "\n".join(lines) + "\n"
 
 
 def model_results(
-    counts: list[int], seeds: list[int], cfg: MissionConfig, duration_s: float, dt_s: float
+    counts: list[int],
+    seeds: list[int],
+    cfg: MissionConfig,
+    duration_s: float,
+    dt_s: float,
+    runs: tuple[tuple[str, str], ...] = MODEL_RUNS,
 ) -> list[BatchResult]:
     return [
         simulate("nf", n, seeds, cfg, duration_s, dt_s, dynamics=d, judge=j)
-        for d, j in MODEL_RUNS
+        for d, j in runs
         for n in counts
     ]
 
@@ -153,7 +168,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--vehicles", default="2,3,4,5,6,8,12,16", help="NF sweep team sizes")
     p.add_argument("--compare-vehicles", default="3,5,8", help="team sizes for NF vs B0 vs B1")
     p.add_argument(
-        "--model-vehicles", default="3,5,8", help="team sizes on the fitted vehicle models"
+        "--model-vehicles",
+        default="2,3,4,5,6,8,12,16",
+        help="team sizes on the fitted vehicle models",
+    )
+    p.add_argument(
+        "--unit-vehicles", default="3,5,8", help="team sizes flown with the unit law too"
     )
     p.add_argument("--duration", type=float, default=600.0)
     p.add_argument("--dt", type=float, default=0.05)
@@ -177,6 +197,10 @@ def main(argv: list[str] | None = None) -> int:
     if five:
         figure(five, out / "figures" / "comparison.png", cfg)
     models = model_results(parse_counts(args.model_vehicles), seeds, cfg, args.duration, args.dt)
+    unit_runs = (("integrator", "reported"), *MODEL_RUNS)
+    before = model_results(
+        parse_counts(args.unit_vehicles), seeds, unit_law(cfg), args.duration, args.dt, unit_runs
+    )
     wall = time.perf_counter() - started
     text = (
         "# Results (generated by `.venv/bin/python -m sitl.compare --out docs`)\n\n"
@@ -193,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
         + "\n## NF on the vehicle models fitted to real firmware\n\n"
         + MODEL_NOTE
         + model_table(models)
+        + "\n## The first (unit) law on the same starts, for comparison\n\n"
+        + UNIT_NOTE
+        + model_table(before)
     )
     old = out / "results.md"
     if old.exists() and ESTIMATE_BEGIN in old.read_text():

@@ -98,6 +98,7 @@ def summary_row(res: BatchResult) -> dict[str, Any]:
     ms = res.metrics
     ratios = [m.t_conv_s / m.t_lb_s for m in ms if m.t_conv_s is not None and m.t_lb_s > 0]
     conv = [m.t_conv_s for m in ms if m.t_conv_s is not None]
+    held = [sm.held_speed_m_s for sm in res.smoothness if sm.held_speed_m_s is not None]
     return {
         "method": res.method,
         "dynamics": res.dynamics,
@@ -120,6 +121,7 @@ def summary_row(res: BatchResult) -> dict[str, Any]:
         if res.smoothness
         else math.nan,
         "settled": sum(sm.settled for sm in res.smoothness),
+        "held_speed_median": float(np.median(held)) if held else math.nan,
     }
 
 

@@ -70,7 +70,7 @@ class MissionConfig:
     b1: float = 0.1
     sigma0_m2: float = 1.0
     law: str = "shaped"
-    accel_m_s2: float = 1.7
+    accel_m_s2: float = 1.5
     response_s: float = 2.0
 
     def __post_init__(self) -> None:

@@ -63,6 +63,15 @@ def test_flags() -> None:
     cfg = config_from_args(more)
     assert cfg.obstacle_memory_s == 30.0 and cfg.drift_compensation is True
     assert (cfg.drift_tau_s, cfg.drift_max_m_s) == (8.0, 1.5)
+    assert (cfg.mission.law, cfg.mission.accel_m_s2) == ("shaped", 1.5)  # the defaults
+    law = build_parser().parse_args(
+        ["--connect", "udpin:0.0.0.0:14540", "--target", "47.1,8.2", "--law", "unit",
+         "--accel", "1.2"]
+    )  # fmt: skip
+    assert (config_from_args(law).mission.law, config_from_args(law).mission.accel_m_s2) == (
+        "unit",
+        1.2,
+    )
 
 
 def test_scenario_and_override(tmp_path: Path) -> None:

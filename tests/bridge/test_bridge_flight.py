@@ -9,6 +9,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from bridge_fleet import BIN, Fleet, LinkProxy, PtyBridge, free_udp_port, wait_for
 
@@ -91,6 +92,31 @@ def test_signal_runs_end_action_and_exits_0_within_2_s(
     assert len(step["own_ne_m"]) == 2 and step["neighbours_ne_m"] == [] and step["n_team"] == 1
     texts = [m.data["message"] for m in flog.topic("/events")]
     assert any("end action" in t for t in texts) and flog.mission["radius_m"] == 30.0
+
+
+def test_guidance_setpoints_change_no_faster_than_the_acceleration_limit(
+    fleet_factory: list[Fleet], tmp_path: Path
+) -> None:
+    # The shaped law's acceleration limit, seen in what the daemon really sent: the
+    # logged setpoints carry the simulated time they were sent at. One vehicle, so no
+    # closing-speed limit cuts in; it flies from its home towards the circle.
+    f = make(fleet_factory, tmp_path, 1, "px4")
+    f.start_mock()
+    mcap = tmp_path / "v0.mcap"
+    f.start_bridge(0, "--log", str(mcap))
+    wait_for(lambda: in_control(f, 1, "px4"), 40, "control")
+    time.sleep(1.0)  # 10 s simulated of guidance
+    assert f.stop("bridge0", signal.SIGINT) == 0
+    sent = [m.data for m in read_log(mcap).topic("/vehicle/1/setpoint")]
+    flown = [(d["t_s"], d["vn_m_s"], d["ve_m_s"]) for d in sent]
+    # From the first horizontal command on (before it: take-off, vertical only).
+    first = next(i for i, (_, vn, ve) in enumerate(flown) if vn != 0.0 or ve != 0.0)
+    guided = np.array(flown[first:])
+    assert guided.shape[0] > 50
+    dt = np.diff(guided[:, 0])
+    dv = np.linalg.norm(np.diff(guided[:, 1:], axis=0), axis=1)
+    assert np.all(dv <= 1.5 * dt + 1e-4), float(np.max(dv - 1.5 * dt))
+    assert float(np.max(np.linalg.norm(guided[:, 1:], axis=1))) > 3.0  # it did speed up
 
 
 def test_no_autopilot_fails_with_clear_message(tmp_path: Path) -> None:

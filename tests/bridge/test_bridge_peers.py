@@ -72,3 +72,14 @@ def test_obstacle_memory_forgets_after_its_time() -> None:
     now.update(report(2, 0.0))
     assert [e.kind for e in now.expire(2.1)] == ["left", "forgotten"]
     assert now.lost() == []
+
+
+def test_neighbours_are_carried_forward_with_their_velocity_to_now() -> None:
+    table = PeerTable(timeout_s=2.0, own_sysid=1)
+    table.update(PeerState(2, np.array([10.0, 0.0]), 10.0, np.array([3.0, -4.0, 1.0]), 0, 5.0))
+    table.update(report(3, 5.0, n=20.0))  # hovering: stays put
+    np.testing.assert_allclose(table.positions_ne_m(), [[10.0, 0.0], [20.0, 0.0]])
+    np.testing.assert_allclose(table.positions_ne_m(5.1), [[10.3, -0.4], [20.0, 0.0]])
+    # Never backwards, and never further than EXTRAPOLATE_MAX_S ahead.
+    np.testing.assert_allclose(table.positions_ne_m(4.0)[0], [10.0, 0.0])
+    np.testing.assert_allclose(table.positions_ne_m(9.0)[0], [11.5, -2.0])

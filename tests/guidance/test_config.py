@@ -28,6 +28,10 @@ from bridge.guidance import MissionConfig, slot_chord_m
         ("spacing_linear", -0.1),
         ("sensing_radius_m", 4.0),
         ("radius_m", "50"),
+        ("law", "smooth"),
+        ("accel_m_s2", 0.0),
+        ("accel_m_s2", math.inf),
+        ("response_s", -0.5),
     ],
 )
 def test_bad_values_name_the_field(field: str, value: object) -> None:
@@ -52,3 +56,10 @@ def test_infeasible_team_names_the_largest_that_fits() -> None:
 def test_n2_chord_is_the_90_degree_chord() -> None:
     assert slot_chord_m(2, 50.0) == pytest.approx(50.0 * math.sqrt(2.0))
     assert slot_chord_m(6, 50.0) == pytest.approx(50.0)
+
+
+def test_the_spacing_weight_is_isotropic_by_default_and_fixed_when_given() -> None:
+    cfg = MissionConfig()
+    for n in (3, 5, 8, 16):
+        assert cfg.spacing_eps(n) == pytest.approx((slot_chord_m(n, 50.0) / 50.0) ** 2)
+    assert MissionConfig(spacing_linear=0.1).spacing_eps(5) == 0.1
