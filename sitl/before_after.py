@@ -24,28 +24,15 @@ from matplotlib.figure import Figure
 from bridge.flightlog.analysis import FlightAnalysis, analyze_log
 from bridge.flightlog.errors import LogFormatError
 from bridge.flightlog.reader import read_log
-from bridge.guidance.smoothness import (
-    REVERSAL_ANGLE_DEG,
-    REVERSAL_LAG_S,
-    REVERSAL_MIN_SPEED_M_S,
-)
+from bridge.guidance.smoothness import reversal_mask
 
 COLUMNS = ("unit law (before)", "shaped law (after)")
 
 
 def reversal_points(a: FlightAnalysis) -> tuple[np.ndarray, np.ndarray]:
     """(K,) vehicle indices and (K,) sample indices of the reversals' first samples."""
-    t, v = a.t_s, a.vel_ne_m_s
-    later = np.searchsorted(t, t + REVERSAL_LAG_S)
-    has = later < t.size
-    k = np.nonzero(has)[0]
-    v0, v1 = v[k], v[later[k]]
-    s0, s1 = np.linalg.norm(v0, axis=-1), np.linalg.norm(v1, axis=-1)
-    cos = np.sum(v0 * v1, axis=-1) / np.maximum(s0 * s1, 1e-12)
-    rev = (s0 > REVERSAL_MIN_SPEED_M_S) & (s1 > REVERSAL_MIN_SPEED_M_S)
-    rev &= cos < np.cos(np.radians(REVERSAL_ANGLE_DEG))
-    samples, vehicles = np.nonzero(rev)
-    return vehicles, k[samples]
+    samples, vehicles = np.nonzero(reversal_mask(a.t_s, a.vel_ne_m_s))
+    return vehicles, samples
 
 
 def _panel(ax: object, a: FlightAnalysis, title: str) -> None:
@@ -107,7 +94,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )  # fmt: skip
     args = p.parse_args(argv)
     if len(args.rows) % 3:
-        p.error(f"rows come in triples NAME BEFORE.mcap AFTER.mcap; got {len(args.rows)} values")
+        print(
+            f"before_after: error: rows come in triples NAME BEFORE.mcap AFTER.mcap; "
+            f"got {len(args.rows)} values",
+            file=sys.stderr,
+        )
+        return 2
     rows = []
     try:
         for i in range(0, len(args.rows), 3):

@@ -41,9 +41,9 @@ MODEL_NOTE = (
 )
 
 UNIT_NOTE = (
-    "The same starts under the first control law (`law = \"unit\"`: unit NF direction, "
+    'The same starts under the first control law (`law = "unit"`: unit NF direction, '
     "speed min(v_max, L / tau), tau = 1 s, eps = 0.1; `bridge.guidance.config.unit_law`), "
-    "the before of docs/guidance.md, \"Shaped command\".\n\n"
+    'the before of docs/guidance.md, "Shaped command".\n\n'
 )
 
 LABELS = {

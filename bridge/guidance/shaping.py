@@ -19,7 +19,10 @@ the measurements behind every choice):
 2. ``slew`` (state: the last command). The command changes by at most
    ``accel_m_s2`` dt per step. A reversal (two velocities 1 s apart, both above 1 m/s,
    more than 120 deg apart) needs a change of at least sqrt(3) m/s within 1 s, so with
-   accel_m_s2 < sqrt(3) no vehicle that follows its command can reverse.
+   accel_m_s2 < sqrt(3) no vehicle that follows its command can reverse. (Sampled every
+   h seconds, "1 s later" is up to 1 + h s later: the bound holds while
+   accel_m_s2 (1 + h) < sqrt(3), h < 0.15 s at the default 1.5 m/s^2, i.e. telemetry at
+   7 Hz or more.)
 3. ``limit_closing`` (memoryless, last, overrides the slew). Towards every other vehicle
    or obstacle at distance d, the command's closing component is at most
    v_c(d) = a (sqrt(tau_r^2 + (d - delta_1) / a) - tau_r), a = ``accel_m_s2``,

@@ -59,13 +59,20 @@ def reversals(t_s: Array, vel_ne_m_s: Array) -> int:
     """Count of (vehicle, k) with |v(t_k)|, |v(t_k + 1 s)| > 1 m/s and an angle between
     them above 120 deg. t (T,) increasing; vel (T, N, 2). The later sample is the first
     one at or after t_k + 1 s."""
+    return int(np.count_nonzero(reversal_mask(t_s, vel_ne_m_s)))
+
+
+def reversal_mask(t_s: Array, vel_ne_m_s: Array) -> NDArray[np.bool_]:
+    """(T, N): which (sample k, vehicle) start a reversal (``reversals`` counts them)."""
     t = np.asarray(t_s, dtype=np.float64)
     v = np.asarray(vel_ne_m_s, dtype=np.float64)
     later = np.searchsorted(t, t + REVERSAL_LAG_S - 1e-9)
     has = later < t.size
     a, b = v[has], v[later[has]]
     sa, sb = np.hypot(a[..., 0], a[..., 1]), np.hypot(b[..., 0], b[..., 1])
-    return int(np.count_nonzero(reversed_pairs(a, sa, b, sb)))
+    out = np.zeros(v.shape[:2], dtype=bool)
+    out[has] = reversed_pairs(a, sa, b, sb)
+    return out
 
 
 _COS_REVERSAL = math.cos(math.radians(REVERSAL_ANGLE_DEG))

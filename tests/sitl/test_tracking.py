@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from bridge.guidance import MissionConfig
+from bridge.guidance.config import unit_law
 from sitl.batch import simulate
 from sitl.estimate_report import BEGIN, END, write_section
 from sitl.tracking import EstimateSpec, TargetMotion, settle_time_s, truth_path, value_at
@@ -124,14 +125,16 @@ def test_report_section_replaces_only_its_own_block(tmp_path: Path) -> None:
 
 
 def test_a_lost_track_is_reseeded_and_recovers() -> None:
-    # Seed 54, N = 3, 3 m/s, a constant-velocity filter with little process noise: after
-    # its bank collapses, the estimate slides onto a moving mirror point and the team
-    # chases it (38 m off at worst). The ranges' innovations flag the loss; a fresh bank
-    # around the estimate recovers. (Seed 5 showed it under the unit law.)
+    # Seed 5, N = 3, 3 m/s, a constant-velocity filter with little process noise, flown
+    # by the unit law (the filter is under test, and this is the start where that law
+    # lost the track; none of seeds 0 to 59 does under the shaped law): after its bank
+    # collapses, two vehicles on the circle and one far away let the estimate slide
+    # onto a moving mirror point and the team chased it (171 m off at worst). The
+    # ranges' innovations flag the loss; a fresh bank around the estimate recovers.
     spec = EstimateSpec(
         motion=TargetMotion((3.0, 0.0), 0.0, True), motion_model="cv", accel_psd_m2_s3=1e-4
     )
-    res = simulate("nf", 3, [54], CFG, 120.0, 0.05, tracking=spec)
+    res = simulate("nf", 3, [5], unit_law(CFG), 120.0, 0.05, tracking=spec)
     r = res.records()[0]
     assert r["reseeds"] >= 1
     assert res.tracking is not None and res.tracking.error_m[0].max() > 20.0

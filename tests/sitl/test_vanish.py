@@ -14,7 +14,7 @@ from sitl import cli
 from sitl.vanish import simulate_vanish
 
 CFG = MissionConfig()
-SEEDS = [2, 17, 33, 59]  # N = 8 starts where a peer falling silent at 20 s is flown into
+SEEDS = [17, 29, 33, 59]  # N = 8 starts where a peer falling silent at 20 s is flown into
 
 
 def test_forgetting_a_silent_vehicle_collides_and_avoiding_it_does_not() -> None:
