@@ -142,7 +142,7 @@ class ImpairProxy:
         elif self._l is not None and self.far_side is not None:
             self._l.sendto(data, self.far_side)
 
-    async def _pump(self, name: str) -> None:
+    async def _pump(self, name: str, stop: asyncio.Event) -> None:
         d = self._dirs[name]
         while True:
             now = self._now()
@@ -150,17 +150,29 @@ class ImpairProxy:
                 self._send(name, data)
             nxt = d.impairment.next_due_s()
             d.wake.clear()  # no await since due(): no submit can slip in between
+            if stop.is_set():  # checked after the clear: serve() sets wake after stop
+                return
             timeout = None if nxt is None else max(0.0, nxt - now)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(d.wake.wait(), timeout)
+                async with asyncio.timeout(timeout):
+                    await d.wake.wait()
 
     async def serve(self, stop: asyncio.Event) -> None:
-        """Forward both ways until ``stop`` is set; the pump tasks end with it."""
+        """Forward both ways until ``stop`` is set; the pumps see it and return.
+
+        They are woken rather than cancelled. On Python 3.11 ``asyncio.wait_for`` can
+        swallow a cancellation that arrives as the awaited event fires (datagrams
+        flowing at the moment of SIGTERM); a pump that missed its cancellation would
+        run on and the process outlive its signal. One CI run saw the proxy still alive
+        5 s after SIGTERM; six runs under full CPU load did not reproduce it, so this
+        is the likely cause, not a proven one.
+        """
         async with asyncio.TaskGroup() as tg:
-            pumps = [tg.create_task(self._pump(n), name=f"impair-{n}") for n in self._dirs]
+            for n in self._dirs:
+                tg.create_task(self._pump(n, stop), name=f"impair-{n}")
             await stop.wait()
-            for t in pumps:
-                t.cancel()
+            for d in self._dirs.values():
+                d.wake.set()
 
     def close(self) -> None:
         for t in (self._l, self._u):
