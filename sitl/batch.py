@@ -215,7 +215,6 @@ def simulate(
     smooth = StreamingSmoothness(runs, n, steps, dt_s)
     shaped = method in ("nf", "dnf") and law_cfg.law == "shaped"
     shaper = CommandShaper(law_cfg) if shaped else None
-    apart = ~np.eye(n, dtype=bool)
     spacing = np.empty((runs, steps + 1))
     tgt0 = tgt
     for k in range(steps + 1):
@@ -241,7 +240,7 @@ def simulate(
             break
         u = law(seen, tgt, law_cfg) if trk is None else trk.command(k, seen, law, law_cfg)
         if shaper is not None:
-            u = shaper.step(u, seen, np.broadcast_to(seen[:, None], (runs, n, n, 2)), apart, dt_s)
+            u = shaper.step_team(u, seen, dt_s)
         if model.instant:
             disp = dt_s * u
         else:

@@ -105,7 +105,6 @@ def simulate_vanish(
     eta_rest = np.empty((runs, steps - k_vanish + 1))
     rad_rest = np.empty_like(eta_rest)
     shaper = CommandShaper(cfg) if cfg.law == "shaped" else None
-    apart = ~np.eye(n, dtype=bool)
     for k in range(steps + 1):
         d_min = np.minimum(d_min, min_pair_distance_m(q))
         if k >= k_vanish:
@@ -119,7 +118,7 @@ def simulate_vanish(
         if k < k_vanish:
             v = team_velocity(q, tgt, cfg)
             if shaper is not None:
-                v = shaper.step(v, q, np.broadcast_to(q[:, None], (runs, n, n, 2)), apart, dt_s)
+                v = shaper.step_team(v, q, dt_s)
         else:
             others = np.broadcast_to(q[:, None], (runs, n - 1, n, 2))
             f = field(q[:, 1:], others, seen, tgt[:, None], n - 1, cfg, spacing=team)

@@ -167,8 +167,8 @@ def mission_config(
     for f in fields(MissionConfig):
         if f.name in merged:
             value = merged[f.name]
-            if value is None or f.name == "law":
-                kwargs[f.name] = value  # spacing_linear None: the default; law: a name
+            if value is None or isinstance(f.default, str):
+                kwargs[f.name] = value  # None (spacing_linear's default) or a name (law)
                 continue
             try:
                 kwargs[f.name] = float(value)

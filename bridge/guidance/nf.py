@@ -54,7 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.guidance.config import MissionConfig, slot_chord_m
-from bridge.guidance.shaping import metric_velocity
+from bridge.guidance.shaping import metric_velocity, team_others
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -188,10 +188,8 @@ def team_field(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> NFField
 
     q_ne_m: (..., N, 2); target_ne_m: (..., 2). Results have shape (..., N[, 2]).
     """
-    n = q_ne_m.shape[-2]
-    others = np.broadcast_to(q_ne_m[..., None, :, :], (*q_ne_m.shape[:-1], n, 2))
-    valid = ~np.eye(n, dtype=bool)
-    return field(q_ne_m, others, valid, target_ne_m[..., None, :], n, cfg)
+    others, valid = team_others(q_ne_m)
+    return field(q_ne_m, others, valid, target_ne_m[..., None, :], q_ne_m.shape[-2], cfg)
 
 
 def command(

@@ -136,6 +136,14 @@ def limit_closing(
     return np.asarray(out * np.min(ratio, axis=-1, initial=1.0)[..., None])
 
 
+def team_others(q_ne_m: Array) -> tuple[Array, Mask]:
+    """A fully connected team (..., N, 2): for every vehicle, every position (a view,
+    (..., N, N, 2)) and which of them are others ((N, N), False on the diagonal)."""
+    n = q_ne_m.shape[-2]
+    others = np.broadcast_to(q_ne_m[..., None, :, :], (*q_ne_m.shape[:-1], n, 2))
+    return np.asarray(others), ~np.eye(n, dtype=bool)
+
+
 def slew(previous: Array, desired: Array, dt_s: float, cfg: MissionConfig) -> Array:
     """Part 2: move from the previous command towards the desired one by at most a dt."""
     prev = np.asarray(previous, dtype=np.float64)
@@ -172,3 +180,8 @@ class CommandShaper:
                             self.cfg)  # fmt: skip
         self.last = cmd
         return cmd
+
+    def step_team(self, desired: Array, q_ne_m: Array, dt_s: float) -> Array:
+        """``step`` for a fully connected team (..., N, 2): each avoids all the others."""
+        others, valid = team_others(q_ne_m)
+        return self.step(desired, q_ne_m, others, valid, dt_s)

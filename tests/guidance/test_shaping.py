@@ -151,8 +151,7 @@ def _fly_at_each_other(cfg: MissionConfig, shaped: bool, n: int = 2) -> float:
         seen = history[-lag]
         desired = -cfg.max_speed_m_s * seen / np.linalg.norm(seen, axis=1, keepdims=True)
         if shaped:
-            others = np.broadcast_to(seen[None], (n, n, 2))
-            cmd = shaper.step(desired, seen, others, ~np.eye(n, dtype=bool), dt)
+            cmd = shaper.step_team(desired, seen, dt)
         else:
             cmd = slew(shaper.last if shaper.last is not None else np.zeros_like(desired),
                        desired, dt, cfg)  # fmt: skip
