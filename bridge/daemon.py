@@ -454,8 +454,11 @@ class Daemon:
             )  # fmt: skip
         vel_ne = np.asarray(step.vel_ne_m_s, dtype=np.float64)
         if self.shaper is not None:
-            dt = 0.0 if self._shaped_at_s is None else now - self._shaped_at_s
-            self._shaped_at_s = now
+            # On the autopilot's clock, which the logged setpoints carry too: our own
+            # clock's offset to it is re-estimated as stamps arrive, by ms under load.
+            t = self.sim_time_s()
+            dt = 0.0 if self._shaped_at_s is None else t - self._shaped_at_s
+            self._shaped_at_s = t
             others = np.concatenate([np.reshape(nb, (-1, 2)), np.reshape(obstacles, (-1, 2))])
             valid = np.ones(others.shape[0], dtype=bool)
             vel_ne = self.shaper.step(vel_ne, self.own_ne_m, others, valid, dt)

@@ -120,8 +120,8 @@ def test_guidance_setpoints_change_no_faster_than_the_acceleration_limit(
     guided = np.array(steps)
     assert guided.shape[0] > 20
     # Over every second or so of flight the command changed by at most 1.5 m/s per
-    # second (plus what the log's stamps, taken from the autopilot's boot clock rather
-    # than the daemon's, may differ by at 10x: a few ms of wall time).
+    # second. The shaper's dt and the log's stamps are both on the autopilot's clock; the
+    # allowance is for the moments between shaping and stamping (ms of wall time at 10x).
     t = guided[:, 0]
     later = np.searchsorted(t, t + 1.0)
     has = later < t.size
