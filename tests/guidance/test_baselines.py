@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -24,19 +24,28 @@ teams = st.integers(2, 7).flatmap(lambda n: arrays(np.float64, (n, 2), elements=
 
 @settings(max_examples=100)
 @given(teams)
+@example(np.array([[34.0, 0.0], [5.0, 0.0], [5.0, 3.90625e-03]]))
 def test_log_det_gradient_equals_finite_differences(q: np.ndarray) -> None:
     x = np.zeros(2)
     assume(np.min(np.hypot(q[:, 0], q[:, 1])) > 1.0)
     assume(fim_det(q, x, CFG) > 1e-10)
     g = log_det_gradient(q, x, CFG)
-    h = 1e-5
+
+    def central(i: int, a: int, h: float) -> float:
+        p, m = q.copy(), q.copy()
+        p[i, a] += h
+        m[i, a] -= h
+        return float((np.log(fim_det(p, x, CFG)) - np.log(fim_det(m, x, CFG))) / (2 * h))
+
     for i in range(len(q)):
         for a in range(2):
-            p, m = q.copy(), q.copy()
-            p[i, a] += h
-            m[i, a] -= h
-            num = (np.log(fim_det(p, x, CFG)) - np.log(fim_det(m, x, CFG))) / (2 * h)
-            assert abs(g[i, a] - num) <= 1e-4 * max(1.0, abs(num))
+            num = central(i, a, 1e-5)
+            # The quotient's own error, from a second step (as in test_nf): hypothesis
+            # found three vehicles on one bearing within 0.05 deg, where det(sum F) is
+            # a cancellation and the quotient's rounding error (1.1e-4 of it between
+            # h = 1e-5 and 2e-5, growing as h shrinks) sets what "equal" can mean.
+            fd_error = abs(num - central(i, a, 2e-5))
+            assert abs(g[i, a] - num) <= 1e-4 * max(1.0, abs(num)) + 2.0 * fd_error
 
 
 @settings(max_examples=100)
