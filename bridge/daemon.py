@@ -570,7 +570,8 @@ class Daemon:
             wait_wall_s = max(wait_s, 0.0005) / self.time_rate()
             slept_from = time.monotonic()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), wait_wall_s)
+                async with asyncio.timeout(wait_wall_s):
+                    await self._wake.wait()
             late_s = time.monotonic() - slept_from - wait_wall_s
             if late_s > STALL_REPORT_S:
                 # Nothing we send goes out meanwhile: worth knowing when a watchdog trips.
@@ -621,16 +622,14 @@ class Daemon:
         self.event("info", f"end action {self.cfg.end_action}: mode {mode}")
         result = None
         with contextlib.suppress(TimeoutError):
-            result = await asyncio.wait_for(
-                self.sender.send_command(
+            async with asyncio.timeout(max(0.05, deadline - time.monotonic() - 0.3)):
+                result = await self.sender.send_command(
                     MAV_CMD_DO_SET_MODE,
                     ap.set_mode_params(mode),
                     label=f"end mode {mode}",
                     ack_timeout_s=min(0.4, budget_wall_s / 4),
                     attempts=2,
-                ),
-                max(0.05, deadline - time.monotonic() - 0.3),
-            )
+                )
         while time.monotonic() < deadline - 0.05 and self.mode_name() != mode:
             await asyncio.sleep(0.02)
         shown = self.mode_name()

@@ -110,16 +110,19 @@ class Supervisor:
         codes: dict[str, int | None] = {}
         for r in targets:
             try:
-                await asyncio.wait_for(r.proc.wait(), grace_s)
+                async with asyncio.timeout(grace_s):
+                    await r.proc.wait()
             except TimeoutError:
                 log.warning("%s did not stop within %.1f s; killing it", r.spec.name, grace_s)
                 with contextlib.suppress(ProcessLookupError):
                     r.proc.kill()
                 with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(r.proc.wait(), kill_s)
+                    async with asyncio.timeout(kill_s):
+                        await r.proc.wait()
             if r.pump is not None:
                 with contextlib.suppress(TimeoutError, asyncio.CancelledError):
-                    await asyncio.wait_for(r.pump, kill_s)
+                    async with asyncio.timeout(kill_s):
+                        await r.pump
             codes[r.spec.name] = r.proc.returncode
         return codes
 

@@ -90,7 +90,8 @@ class CommandSender:
                 deadline = loop.time() + timeout
                 while (remaining := deadline - loop.time()) > 0:
                     try:
-                        ack = await asyncio.wait_for(acks.get(), remaining)
+                        async with asyncio.timeout(remaining):
+                            ack = await acks.get()
                     except TimeoutError:
                         break
                     result = int(ack.result)

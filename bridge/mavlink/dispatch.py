@@ -65,7 +65,8 @@ class Dispatcher:
         try:
             if send is not None:
                 send()
-            return await asyncio.wait_for(fut, timeout_s)
+            async with asyncio.timeout(timeout_s):
+                return await fut
         finally:
             self._waiters.remove(entry)
             if not fut.done():

@@ -114,7 +114,8 @@ def _say(text: str) -> None:
 async def _stats(proxy: ImpairProxy, every_s: float, stop: asyncio.Event) -> None:
     while not stop.is_set():
         try:
-            await asyncio.wait_for(stop.wait(), every_s)
+            async with asyncio.timeout(every_s):
+                await stop.wait()
         except TimeoutError:
             _say(proxy.stats_line())
 

@@ -160,12 +160,12 @@ class ImpairProxy:
     async def serve(self, stop: asyncio.Event) -> None:
         """Forward both ways until ``stop`` is set; the pumps see it and return.
 
-        They are woken rather than cancelled. On Python 3.11 ``asyncio.wait_for`` can
-        swallow a cancellation that arrives as the awaited event fires (datagrams
-        flowing at the moment of SIGTERM); a pump that missed its cancellation would
-        run on and the process outlive its signal. One CI run saw the proxy still alive
-        5 s after SIGTERM; six runs under full CPU load did not reproduce it, so this
-        is the likely cause, not a proven one.
+        They are woken rather than cancelled: a loop that misses its cancellation runs
+        on and the process outlives its signal. On Python 3.11 ``asyncio.wait_for``
+        drops a cancellation that arrives as the awaited event fires (shown with a
+        ten-line loop; the project now bans it in ruff's config), which is how a bridge
+        once hung on SIGINT and, likely, how one CI run saw this proxy alive 5 s after
+        SIGTERM.
         """
         async with asyncio.TaskGroup() as tg:
             for n in self._dirs:

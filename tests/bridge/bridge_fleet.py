@@ -55,14 +55,23 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def wait_for(cond: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.05) -> Any:
+def wait_for(
+    cond: Callable[[], Any],
+    timeout_s: float,
+    what: str,
+    poll_s: float = 0.05,
+    detail: Callable[[], str] | None = None,
+) -> Any:
+    """``cond()``'s first truthy value; on timeout an AssertionError naming ``what`` and,
+    if given, ``detail()`` (the state that explains it: a CI log is all one gets)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         v = cond()
         if v:
             return v
         time.sleep(poll_s)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+    why = f"timed out after {timeout_s:g} s waiting for {what}"
+    raise AssertionError(why if detail is None else f"{why}\n{detail()}")
 
 
 @dataclass

@@ -209,6 +209,22 @@ class SitlTeam:
         path = self.tmp / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
 
+    def describe(self, tail: int = 12) -> str:
+        """Each vehicle as the watcher sees it, and the ends of its processes' logs."""
+        lines = []
+        for i, v in enumerate(self.vehicles):
+            s = self.latest(i)
+            seen = "no position" if s is None else (
+                f"t {s.t_s:.1f} s alt {s.rel_alt_m:.1f} m speed {s.speed_m_s:.2f} m/s"
+            )  # fmt: skip
+            lines.append(f"== vehicle {i} (sysid {v.sysid}): mode {self.mode(i)}, {seen}")
+            for name in (f"bridge{i}", v.spec.name):
+                p = self.procs.get(name)
+                state = "not started" if p is None else f"exit {p.poll()}"
+                lines.append(f"-- {name} ({state}), last {tail} lines:")
+                lines += self.log(name).splitlines()[-tail:]
+        return "\n".join(lines)
+
     def close(self) -> None:
         bridges = [k for k in self.procs if k.startswith("bridge")]
         for name in [*bridges, *(k for k in self.procs if k not in bridges)]:

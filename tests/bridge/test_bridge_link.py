@@ -35,7 +35,8 @@ def test_udpin_answers_whoever_spoke_last() -> None:
         while not got:
             await asyncio.sleep(0.01)
         assert link.send(b"reply")
-        assert await asyncio.wait_for(replies.get(), 2) == b"reply"
+        async with asyncio.timeout(2):
+            assert await replies.get() == b"reply"
         t.close()
         await link.close()
 

@@ -29,12 +29,21 @@ from bridge.mavlink.autopilots import AUTOPILOTS
 
 # One worker flies the real firmware, one flight at a time (make test: --dist loadgroup):
 # two at once on two cores starve each other, and the event loops stall for seconds.
-pytestmark = [pytest.mark.realsitl, pytest.mark.slow, pytest.mark.xdist_group("realsitl")]
+# The timeout covers every wait below timing out in turn, so that a failure reports the
+# wait that failed and the team's state (``detail``) rather than pytest-timeout's stack.
+pytestmark = [
+    pytest.mark.realsitl,
+    pytest.mark.slow,
+    pytest.mark.xdist_group("realsitl"),
+    pytest.mark.timeout(420),
+]
 
 MAV_CMD_DO_SET_MODE = 176
-# Speed factors: PX4 SIH at 4x costs about a quarter core per instance here; ArduPilot
-# SITL is cheaper and its 40 s EKF start is what the factor saves.
-SPEED = {"px4": 4.0, "ardupilot": 8.0}
+# Speed factors: PX4 SIH costs about 6 % of a core per instance per 1x. At 4x a CI run
+# on a slower, shared machine failed both PX4 tests (in time, not in kind) where quiet
+# runs here pass even beside two busy loops; 2x halves what PX4 asks for. ArduPilot SITL
+# is cheaper and its 40 s EKF start is what the factor saves.
+SPEED = {"px4": 2.0, "ardupilot": 8.0}
 # PX4's start-up script multiplies COM_OF_LOSS_T (1 s) by PX4_SIM_SPEED_FACTOR.
 PX4_OF_LOSS_T_S = 1.0 * SPEED["px4"]
 PX4_OFFBOARD_LOSS_MODE = "POSCTL"
@@ -66,11 +75,19 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
     team.start_watcher()
     for i in range(3):
         team.start_bridge(i, *(("--end-action", "land") if i == 2 else ()))
-    wait_for(lambda: all(_flying(team, i) for i in range(3)), 150, "three vehicles under control")
+    wait_for(
+        lambda: all(_flying(team, i) for i in range(3)),
+        150,
+        "three vehicles under control",
+        detail=team.describe,
+    )
     # Kill vehicle 0's bridge while the guidance has it flying, so that "it stops" means
     # something.
     killed_at = wait_for(
-        lambda: (s := team.latest(0)) is not None and s.speed_m_s > 2.0 and s, 60, "v0 at 2 m/s"
+        lambda: (s := team.latest(0)) is not None and s.speed_m_s > 2.0 and s,
+        60,
+        "v0 at 2 m/s",
+        detail=team.describe,
     )
     team.signal("bridge0", signal.SIGKILL)
     team.send_command(1, MAV_CMD_DO_SET_MODE, *ap.set_mode_params(ap.hold_mode))
@@ -81,16 +98,31 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
     assert f"end action: HEARTBEAT shows {ap.land_mode}" in team.log("bridge2")
 
     # Vehicle 1: the bridge saw the takeover and does not fight it.
-    wait_for(lambda: "-> taken_over" in team.log("bridge1"), 20, "bridge1 to see the takeover")
+    wait_for(
+        lambda: "-> taken_over" in team.log("bridge1"),
+        20,
+        "bridge1 to see the takeover",
+        detail=team.describe,
+    )
     t1 = team.latest(1)
     assert t1 is not None
-    wait_for(lambda: (s := team.latest(1)) is not None and s.t_s > t1.t_s + 5.0, 30, "5 s more")
+    wait_for(
+        lambda: (s := team.latest(1)) is not None and s.t_s > t1.t_s + 5.0,
+        30,
+        "5 s more",
+        detail=team.describe,
+    )
     assert team.mode(1) == ap.hold_mode, "the bridge must not take the vehicle back"
     assert team.procs["bridge1"].poll() is None, "a taken-over bridge keeps running, idle"
 
     # Vehicle 0: the firmware's own offboard-loss behaviour.
     if team.sim == "px4":
-        wait_for(lambda: team.mode(0) != ap.offboard_mode, 30, "PX4 to leave OFFBOARD")
+        wait_for(
+            lambda: team.mode(0) != ap.offboard_mode,
+            30,
+            "PX4 to leave OFFBOARD",
+            detail=team.describe,
+        )
         left = team.latest(0)
         assert left is not None
         delay_s = left.t_s - killed_at.t_s
@@ -100,13 +132,23 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
         # the real one. How much longer depends on how late this test's listener reads on
         # a loaded machine, 1 to 3.5 s here; the mock's tests time the switch exactly.)
         assert delay_s >= PX4_OF_LOSS_T_S, delay_s
-        wait_for(lambda: (s := team.latest(0)) is not None and s.t_s > left.t_s + 4.0, 20, "4 s")
+        wait_for(
+            lambda: (s := team.latest(0)) is not None and s.t_s > left.t_s + 4.0,
+            20,
+            "4 s",
+            detail=team.describe,
+        )
         descent = left.rel_alt_m - team.samples_after(0, left.t_s + 4.0)[0].rel_alt_m
         assert descent > 1.0, f"the failsafe descends ({descent:.2f} m in 4 s)"
     else:
         # It keeps the last velocity until GUID_TIMEOUT, then brakes to a stop.
         t_stop = killed_at.t_s + GUID_TIMEOUT_S + 4.0
-        wait_for(lambda: (s := team.latest(0)) is not None and s.t_s > t_stop + 2.0, 30, "stop")
+        wait_for(
+            lambda: (s := team.latest(0)) is not None and s.t_s > t_stop + 2.0,
+            30,
+            "stop",
+            detail=team.describe,
+        )
         assert team.mode(0) == ap.offboard_mode, "ArduPilot stays in GUIDED"
         before = [
             s.speed_m_s
@@ -119,4 +161,9 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
         s0 = team.latest(0)
         assert s0 is not None and s0.rel_alt_m > 0.5 * team.mission.altitude_m, "still airborne"
     # Vehicle 2 lands.
-    wait_for(lambda: (s := team.latest(2)) is not None and s.rel_alt_m < 1.0, 60, "v2 to land")
+    wait_for(
+        lambda: (s := team.latest(2)) is not None and s.rel_alt_m < 1.0,
+        60,
+        "v2 to land",
+        detail=team.describe,
+    )

@@ -45,6 +45,11 @@ async def until(pred: Any, timeout_s: float, what: str, period_s: float = 0.05) 
     raise AssertionError(f"timed out waiting for {what}")
 
 
+async def within(coro: Any, timeout_s: float) -> Any:
+    async with asyncio.timeout(timeout_s):
+        return await coro
+
+
 async def fly(base: int, gcs_port: int) -> Recorder:
     loop = asyncio.get_running_loop()
     transport, rec = await loop.create_datagram_endpoint(
@@ -126,7 +131,7 @@ def test_mavsdk_discovers_and_flies_px4_mock(mock_process: Any) -> None:
     base = free_base_port(1, extra=1)
     gcs = base + 80
     mock = mock_process("--base-port", str(base), "--gcs-port", str(gcs), "--speed", str(SPEED))
-    rec = asyncio.run(asyncio.wait_for(fly(base, gcs), timeout=100))
+    rec = asyncio.run(within(fly(base, gcs), 100))
     assert mock.proc.poll() is None, "mock died during the flight"
 
     px4 = AUTOPILOTS["px4"]

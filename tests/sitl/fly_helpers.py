@@ -12,13 +12,24 @@ from typing import Any
 def nf_sitl(
     *args: str, timeout: float = 150, env: dict[str, str] | None = None
 ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "sitl.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-    )
+    """``nf-sitl ARGS``. Past ``timeout`` it gets SIGTERM, so that it stops the processes it
+    started (SIGKILL would orphan them), and SIGKILL only if that takes over 20 s; then
+    ``subprocess.TimeoutExpired`` is raised with what it printed."""
+    argv = [sys.executable, "-m", "sitl.cli", *args]
+    with subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    ) as proc:
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.terminate()
+            try:
+                out, err = proc.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, err = proc.communicate()
+            raise subprocess.TimeoutExpired(argv, timeout, out, err) from None
+    return subprocess.CompletedProcess(argv, proc.returncode, out, err)
 
 
 def nf_log_analyze(path: Path) -> dict[str, Any]:

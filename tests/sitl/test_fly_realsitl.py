@@ -31,7 +31,7 @@ vehicles = 3
 [harness]
 settle_s = 10.0
 """
-SPEED = {"px4": 4.0, "ardupilot": 8.0}
+SPEED = {"px4": 2.0, "ardupilot": 8.0}  # PX4 at 2x: see test_bridge_realsitl.py
 # The end action the bridges fly when the harness stops them: one per firmware, so that
 # between this file and test_bridge_realsitl.py (land) every end action is confirmed.
 END_ACTION = {"px4": "rtl", "ardupilot": "hold"}
@@ -40,6 +40,7 @@ END_ACTION = {"px4": "rtl", "ardupilot": "hold"}
 @pytest.mark.realsitl
 @pytest.mark.slow
 @pytest.mark.xdist_group("realsitl")  # one real flight at a time (test_bridge_realsitl.py)
+@pytest.mark.timeout(300)  # above nf_sitl's own 240 s, so that its failure is what reports
 @pytest.mark.parametrize("sim", ["px4", "ardupilot"])
 def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     if not os.environ.get(ENV_VARS[sim]):
@@ -53,13 +54,18 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     )  # fmt: skip
     assert p.returncode in (0, 1), p.stderr[-3000:]
     summary = json.loads(p.stdout)
+    # What a failure must show, since a CI log is all one gets: the outcome's fields and
+    # the harness's status lines (the flight's progress every 5 s of wall time).
+    keys = ("reason", "achieved_speed", "kept_up", "guidance_start_s", "sim_time_s",
+            "wall_time_s", "eta_d", "radial_error", "spacing_error_deg", "t_conv_s")  # fmt: skip
+    why = f"{ {k: summary.get(k) for k in keys} }\n" + "\n".join(p.stderr.splitlines()[-30:])
     assert summary["sim"] == sim and summary["n"] == 3
     # The team flew the mission on the firmware: airborne, spread on the circle, no
     # collision. (Whether it also settles to the criteria is the guidance's business and
     # is measured in docs/sitl.md; PX4's teams hunt, which the smoothness issue tackles.)
-    assert summary["collisions"] == 0 and summary["min_distance_m"] >= 5.0
-    assert summary["eta_d"] >= 0.99 and summary["radial_error"] <= 0.03, summary
-    assert 0.3 * SPEED[sim] < summary["achieved_speed"] <= 1.05 * SPEED[sim]
+    assert summary["collisions"] == 0 and summary["min_distance_m"] >= 5.0, why
+    assert summary["eta_d"] >= 0.99 and summary["radial_error"] <= 0.03, why
+    assert 0.3 * SPEED[sim] < summary["achieved_speed"] <= 1.05 * SPEED[sim], why
     # Every process was stopped: nothing mentions the run's folder any more.
     assert no_process_mentions(str(tmp_path))
 

@@ -297,7 +297,8 @@ async def wait_until(cond, timeout_s: float, what: str) -> None:  # type: ignore
             await asyncio.sleep(0.005)
 
     try:
-        await asyncio.wait_for(loop(), timeout_s)
+        async with asyncio.timeout(timeout_s):
+            await loop()
     except TimeoutError:
         raise AssertionError(f"timed out waiting for {what}") from None
 
