@@ -58,6 +58,7 @@ from bridge.estimation.bank import (
 )
 from bridge.estimation.ekf import update_with_likelihood
 from bridge.estimation.ranging import simulate_ranges
+from bridge.estimation.target import TargetMotion, truth_path
 from bridge.guidance.config import MissionConfig
 from bridge.guidance.fisher import eta_d
 from bridge.guidance.metrics import (
@@ -85,24 +86,6 @@ LOST_EPOCHS = 10
 # The error threshold of the paper's-premise experiment (the estimate report's second table).
 ERROR_THRESHOLD_M = 1.0
 ERROR_AT_S = 300.0
-
-
-@dataclass(frozen=True)
-class TargetMotion:
-    """The simulated target: velocity (north, east) at t = 0 and a constant turn rate
-    (positive = clockwise seen from above, north towards east)."""
-
-    velocity_ne_m_s: tuple[float, float] = (0.0, 0.0)
-    turn_rate_rad_s: float = 0.0
-    random_direction: bool = False
-
-    @property
-    def speed_m_s(self) -> float:
-        return math.hypot(*self.velocity_ne_m_s)
-
-    @property
-    def moving(self) -> bool:
-        return self.speed_m_s > 0.0
 
 
 MOTION_MODELS = ("cv", "ca", "ct")
@@ -146,25 +129,9 @@ class EstimateSpec:
         if self.motion_model == "ct":
             return CoordinatedTurn(self.accel_psd_m2_s3, self.turn_psd_rad2_s3)
         return ConstantVelocity(self.accel_psd_m2_s3)
-        return StaticTarget()
 
     def start(self, seeds: Sequence[int], n: int, cfg: MissionConfig, t_s: Array) -> Tracker:
         return Tracker(self, seeds, n, cfg, t_s)
-
-
-def truth_path(
-    x0_ne_m: Array, heading0_rad: Array, speed_m_s: float, turn_rate_rad_s: float, t_s: float
-) -> tuple[Array, Array]:
-    """(position, velocity) (R, 2) at t of a target turning at a constant rate."""
-    psi = heading0_rad + turn_rate_rad_s * t_s
-    vel = speed_m_s * np.stack([np.cos(psi), np.sin(psi)], axis=-1)
-    if turn_rate_rad_s == 0.0:
-        return x0_ne_m + vel * t_s, vel
-    k = speed_m_s / turn_rate_rad_s
-    dx = k * np.stack(
-        [np.sin(psi) - np.sin(heading0_rad), np.cos(heading0_rad) - np.cos(psi)], axis=-1
-    )
-    return x0_ne_m + dx, vel
 
 
 @dataclass(frozen=True)
