@@ -38,27 +38,15 @@ from bridge.estimation import (
     CoordinatedTurn,
     MotionModel,
     StaticTarget,
-    TargetEstimate,
     bound_from_prior,
     bound_predict,
     bound_update,
-    from_prior,
     nees,
     predict,
 )
-from bridge.estimation.bank import (
-    Bank,
-    bank_from_prior,
-    bank_predict,
-    bank_update,
-    collapse,
-    decided,
-    moment_match,
-    reseed,
-)
-from bridge.estimation.ekf import update_with_likelihood
 from bridge.estimation.ranging import simulate_ranges
 from bridge.estimation.target import TargetMotion, truth_path
+from bridge.estimation.team_filter import FilterSpec, TargetFilter
 from bridge.guidance.config import MissionConfig
 from bridge.guidance.fisher import eta_d
 from bridge.guidance.metrics import (
@@ -76,12 +64,6 @@ Array = NDArray[np.float64]
 # independent of the start positions (default_rng(s)) and of the batch's composition.
 _TRUTH_STREAM = 0x7A
 _NOISE_STREAM = 0x5E
-
-# Track loss: the normalised innovation squared per measurement above LOST_NIS_PER_RANGE
-# at LOST_EPOCHS consecutive measurement instants (a consistent filter: chi-square(M) / M,
-# above 4 with probability 2 % for M = 2 and far less for more; 10 in a row, never).
-LOST_NIS_PER_RANGE = 4.0
-LOST_EPOCHS = 10
 
 # The error threshold of the paper's-premise experiment (the estimate report's second table).
 ERROR_THRESHOLD_M = 1.0
@@ -190,25 +172,15 @@ class Tracker:
                 (epochs, n)
             )
         self.x0, self.heading0 = x0, heading
-        prior = from_prior(
-            mean, spec.prior_sigma_m, float(t_s[0]), self.model, spec.velocity_prior_sigma_m_s
+        self.filter = TargetFilter(
+            FilterSpec(
+                spec.prior_sigma_m, self.model, spec.velocity_prior_sigma_m_s, spec.bank_rings
+            ),
+            cfg,
+            mean,
+            float(t_s[0]),
         )
-        self.bound = bound_from_prior(prior)
-        self.bank: Bank | None = None
-        self.est: TargetEstimate = prior
-        if spec.bank_rings > 0:
-            self.bank = bank_from_prior(
-                mean,
-                spec.prior_sigma_m,
-                float(t_s[0]),
-                self.model,
-                spec.velocity_prior_sigma_m_s,
-                rings=spec.bank_rings,
-            )
-            self.est = moment_match(self.bank)
-        self.t_decided_s: float | None = None if self.bank is not None else float(t_s[0])
-        self.alarm = np.zeros(runs, dtype=int)
-        self.reseeds = np.zeros(runs, dtype=int)
+        self.bound = bound_from_prior(self.filter.prior)
         self.q0: Array | None = None
         self.min_d = np.full(runs, np.inf)
         self._t: list[float] = []
@@ -243,11 +215,11 @@ class Tracker:
         self.min_d = np.minimum(self.min_d, min_pair_distance_m(q_ne_m))
         if k % self.every == 0:
             self._measure(k // self.every, t, q_ne_m)
-        x_hat = self.est.position_ne_m + self.est.velocity_ne_m_s * (t - self.est.t_s)
+        x_hat, v_hat = self.filter.at(t)
         v = law(q_ne_m, x_hat, law_cfg)
         if not self.spec.motion.moving:
             return v
-        v = v + self.est.velocity_ne_m_s[:, None, :]
+        v = v + v_hat[:, None, :]
         speed = np.linalg.norm(v, axis=-1, keepdims=True)
         vmax = law_cfg.max_speed_m_s
         return np.asarray(v * np.minimum(1.0, vmax / np.maximum(speed, 1e-300)))
@@ -257,37 +229,14 @@ class Tracker:
         alt = np.full((*q_ne_m.shape[:-1], 1), -self.spec.altitude_m)
         ned = np.concatenate([q_ne_m, alt], axis=-1)
         z = simulate_ranges(np.full(self.n, t), ned, truth, self.noise[:, epoch], self.cfg)
-        if self.bank is not None:
-            self.bank = bank_update(bank_predict(self.bank, t, self.model), z, self.cfg)
-            if np.all(decided(self.bank)):
-                self.est, self.bank, self.t_decided_s = collapse(self.bank), None, t
-            else:
-                self.est = moment_match(self.bank)
-        else:
-            self.est, _, nis = update_with_likelihood(predict(self.est, t, self.model), z, self.cfg)
-            self.alarm = np.where(nis > LOST_NIS_PER_RANGE * self.n, self.alarm + 1, 0)
-            lost = self.alarm >= LOST_EPOCHS
-            if np.any(lost):
-                # The ranges have disagreed with the estimate for a second: start a bank
-                # again from a fresh prior around it, and let the measurements decide.
-                self.bank = reseed(
-                    self.est,
-                    lost,
-                    self.spec.prior_sigma_m,
-                    self.model,
-                    self.spec.velocity_prior_sigma_m_s,
-                    rings=max(self.spec.bank_rings, 1),
-                )
-                self.est = moment_match(self.bank)
-                self.reseeds += lost
-                self.alarm[lost] = 0
+        self.filter.step(z, t)
         self.bound = bound_update(
             bound_predict(self.bound, t, self.model, self._truth_state(t)), ned, truth, self.cfg
         )
         self._t.append(t)
-        self._err.append(np.linalg.norm(self.est.position_ne_m - truth, axis=-1))
+        self._err.append(np.linalg.norm(self.filter.est.position_ne_m - truth, axis=-1))
         self._pcrlb.append(self.bound.position_bound_m())
-        self._nees.append(nees(self.est, truth))
+        self._nees.append(nees(self.filter.est, truth))
         self._met.append(
             _met(
                 eta_d(q_ne_m, truth, self.cfg),
@@ -303,7 +252,7 @@ class Tracker:
         ne, met = np.stack(self._nees, axis=1), np.stack(self._met, axis=1)
         t_end = float(self.t[-1])
         truth_end, vel_end = self._truth(t_end)
-        est = predict(self.est, t_end, self.model)
+        est = predict(self.filter.est, t_end, self.model)
         final_err = np.linalg.norm(est.position_ne_m - truth_end, axis=-1)
         final_nees = nees(est, truth_end)
         final_bound = bound_predict(
@@ -320,7 +269,7 @@ class Tracker:
                 "target_estimate_velocity_ne_m_s": [float(v) for v in est.velocity_ne_m_s[r]],
                 "t_error_below_1m_s": settle_time_s(t, err[r] < ERROR_THRESHOLD_M),
                 "target_error_300s_m": value_at(t, err[r], ERROR_AT_S),
-                "reseeds": int(self.reseeds[r]),
+                "reseeds": int(self.filter.reseeds[r]),
             }
             rec.update(after_convergence(t, err[r], bnd[r], met[r]))
             if self.spec.motion.moving and self.q0 is not None:
@@ -335,7 +284,7 @@ class Tracker:
             pcrlb_m=bnd,
             nees=ne,
             met=met,
-            t_decided_s=self.t_decided_s,
+            t_decided_s=self.filter.t_decided_s,
         )
 
 
