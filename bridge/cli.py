@@ -223,6 +223,40 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M_S",
         help="largest drift it will cancel, m/s (default 2)",
     )
+    e = p.add_argument_group(
+        "range-only tracking (off by default: the target is then known exactly)"
+    )
+    e.add_argument(
+        "--estimate",
+        action="store_true",
+        default=None,
+        help="estimate the target from range measurements (own and peers') and fly on the "
+        "estimate: --target becomes the prior's mean",
+    )
+    e.add_argument(
+        "--target-prior-sigma",
+        type=float,
+        metavar="M",
+        help="the prior's spread about --target, m (default 30)",
+    )
+    e.add_argument(
+        "--target-model",
+        choices=["static", "cv", "ct"],
+        help="the filter's motion model: static (default), cv constant velocity, ct turning",
+    )
+    e.add_argument(
+        "--range-source",
+        metavar="URL",
+        help="where ranges come from: autopilot (default: DISTANCE_SENSOR on the autopilot "
+        "link) or udpin:HOST:PORT, where a ranging driver sends DISTANCE_SENSOR "
+        "(docs/bridge.md, 'Range-only tracking')",
+    )
+    e.add_argument(
+        "--range-lag",
+        type=float,
+        metavar="S",
+        help="how long a range waits for the peers' before it is fused, simulated s (default 1)",
+    )
     o = p.add_argument_group("output")
     o.add_argument("--log", type=Path, metavar="FILE.mcap", help="write a flight log (MCAP)")
     o.add_argument(
@@ -256,6 +290,11 @@ _SIMPLE = {
     "drift_max": "drift_max_m_s",
     "log": "log_path",
     "connect": "connect",
+    "estimate": "estimate",
+    "target_prior_sigma": "target_prior_sigma_m",
+    "target_model": "target_model",
+    "range_source": "range_source",
+    "range_lag": "range_lag_s",
 }
 _GUIDANCE = {"radius": "radius_m", "collision_radius": "collision_radius_m",
              "max_speed": "max_speed_m_s", "law": "law", "accel": "accel_m_s2"}  # fmt: skip

@@ -71,6 +71,9 @@ def parse_floats(
     return values
 
 
+TARGET_MODELS = ("static", "cv", "ct")
+
+
 @dataclass(frozen=True)
 class BridgeConfig:
     """Everything one ``nf-bridge`` process needs. Units are in the names."""
@@ -109,6 +112,13 @@ class BridgeConfig:
     drift_compensation: bool = False
     drift_tau_s: float = 5.0
     drift_max_m_s: float = 2.0
+    # Range-only tracking (bridge/tracking.py): the target is estimated from ranges, the
+    # target above is then the prior's mean and target_prior_sigma_m its spread.
+    estimate: bool = False
+    target_prior_sigma_m: float = 30.0
+    target_model: str = "static"  # static | cv | ct: fixed, constant velocity, turning
+    range_source: str = "autopilot"  # or udpin:HOST:PORT where a ranging driver sends
+    range_lag_s: float = 1.0  # how long ranges wait for the peers' (team clock)
 
     def __post_init__(self) -> None:
         if not isinstance(self.connect, str) or not self.connect:
@@ -134,6 +144,8 @@ class BridgeConfig:
             "startup_timeout_s",
             "drift_tau_s",
             "drift_max_m_s",
+            "target_prior_sigma_m",
+            "range_lag_s",
         )
         for name in positive:
             value = getattr(self, name)
@@ -170,6 +182,26 @@ class BridgeConfig:
             raise ConfigError("peer_broadcast_port", self.peer_broadcast_port, "must be 1..65535")
         if self.vehicle_index is not None and self.vehicle_index < 0:
             raise ConfigError("vehicle", self.vehicle_index, "must be >= 0")
+        if self.target_model not in TARGET_MODELS:
+            raise ConfigError(
+                "target_model", self.target_model, "unknown", f"use {', '.join(TARGET_MODELS)}"
+            )
+        if self.range_source != "autopilot":
+            from bridge.mavlink.link import parse_url
+
+            try:
+                kind = parse_url(self.range_source).kind
+            except ConfigError as exc:
+                raise ConfigError(
+                    "range_source", self.range_source, exc.problem, "e.g. udpin:127.0.0.1:15600"
+                ) from None
+            if kind != "udpin":
+                raise ConfigError(
+                    "range_source",
+                    self.range_source,
+                    "must be autopilot or a UDP address to listen on",
+                    "e.g. udpin:127.0.0.1:15600",
+                )
 
     @property
     def log_name(self) -> str:
@@ -185,7 +217,7 @@ _MISSION_TO_GUIDANCE = {
 }
 _BRIDGE_FIELDS = {f.name for f in fields(BridgeConfig)}
 _GUIDANCE_FIELDS = {f.name for f in fields(MissionConfig)}
-_VEHICLE_KEYS = {"connect", "peer_listen", "log", "altitude_m"}
+_VEHICLE_KEYS = {"connect", "peer_listen", "log", "altitude_m", "range_source"}
 _PEER_KEYS = {
     "rate_hz", "timeout_s", "obstacle_memory_s", "broadcast_port", "broadcast_addr", "unicast"
 }  # fmt: skip

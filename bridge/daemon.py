@@ -63,6 +63,7 @@ from bridge.safety import (
     altitude_hold_vz_m_s,
     limit_velocity,
 )
+from bridge.tracking_io import TrackingShell
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +124,10 @@ class Daemon:
             cfg.peer_broadcast_port,
             cfg.peer_broadcast_addr,
             label=cfg.log_name,
+            on_range=self._on_peer_range if cfg.estimate else None,
         )
+        # Range-only tracking (bridge/tracking_io.py); None: the target is known.
+        self.tracking = TrackingShell(cfg, self._wake_up) if cfg.estimate else None
         self.machine = self._new_machine()
         self.safety = SafetyMonitor(
             SafetyLimits(
@@ -171,6 +175,9 @@ class Daemon:
         self._wake = asyncio.Event()
         self._flog: Any = None
         self.events: list[str] = []
+
+    def _wake_up(self) -> None:
+        self._wake.set()
 
     def _new_machine(self) -> StartupMachine:
         return StartupMachine(
@@ -269,6 +276,10 @@ class Daemon:
         lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
         ned = self.frame.to_ned_m(lat, lon, alt_m)
         self.own_ne_m = ned[:2]
+        if self.tracking is not None and self.sysid is not None:
+            if self.tracking.tracker is None:
+                self.tracking.start(self.sysid, self.target_ne_m, self.exchange, self._flog)
+            self.tracking.on_position(int(msg.time_boot_ms), ned)
         t = self.sim_time_s()
         if self._flog is not None and self.sysid is not None:
             self._flog.vehicle_state(
@@ -289,6 +300,16 @@ class Daemon:
 
     def _on_system_time(self, msg: Any) -> None:
         self._stamp(msg)
+        if self.tracking is not None:
+            self.tracking.on_system_time(msg)
+
+    def _on_range(self, msg: Any) -> None:
+        if self.tracking is not None:
+            self.tracking.on_range_message(msg)
+
+    def _on_peer_range(self, msg: Any) -> None:
+        if self.tracking is not None:
+            self.tracking.on_peer_message(msg)
 
     def _on_peer(self, msg: Any) -> None:
         if self.frame is None or (msg.lat == 0 and msg.lon == 0):
@@ -321,7 +342,7 @@ class Daemon:
             f"{self.frame.alt0_m:.2f}; target at N {self.target_ne_m[0]:.1f} "
             f"E {self.target_ne_m[1]:.1f} m",
         )
-        if self._flog is not None:
+        if self._flog is not None and not cfg.estimate:  # estimating: the truth is unknown
             self._flog.target(
                 self.sim_time_s(), self.target_ne_m[0], self.target_ne_m[1],
                 cfg.mission.radius_m, lat_deg=cfg.target_lat_deg, lon_deg=cfg.target_lon_deg,
@@ -443,16 +464,17 @@ class Daemon:
             except ConfigError as exc:
                 self.event("warning", f"team of {n_team} does not fit: {exc}")
         obstacles = self.peers.obstacles_ne_m()
-        step = nf_step(self.own_ne_m, nb, self.target_ne_m, self.cfg.mission, obstacles)
+        target, feed_forward = self._guidance_target()
+        step = nf_step(self.own_ne_m, nb, target, self.cfg.mission, obstacles)
         self.last_step = step
         if self._flog is not None and self.sysid is not None:
             self._flog.guidance(
                 self.sysid, self.sim_time_s(), own_ne_m=self.own_ne_m, neighbours_ne_m=nb,
-                target_ne_m=self.target_ne_m, step=step,
+                target_ne_m=target, step=step,
                 neighbour_ids=[p.sysid for p in self.peers.members()],
                 obstacles_ne_m=obstacles, obstacle_ids=[p.sysid for p in self.peers.lost()],
             )  # fmt: skip
-        vel_ne = np.asarray(step.vel_ne_m_s, dtype=np.float64)
+        vel_ne = np.asarray(step.vel_ne_m_s, dtype=np.float64) + feed_forward
         if self.shaper is not None:
             # On the autopilot's clock, which the logged setpoints carry too: our own
             # clock's offset to it is re-estimated as stamps arrive, by ms under load.
@@ -466,6 +488,17 @@ class Daemon:
         vel = np.array([vel_ne[0], vel_ne[1], self._vz()], dtype=np.float64)
         vel = limit_velocity(vel, self.cfg.mission.max_speed_m_s, self.cfg.climb_speed_m_s)
         return vel, self._yaw(), True
+
+    def _guidance_target(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Where guidance puts the circle, and the target velocity to add to the command:
+        the known target, or the team's estimate (the prior until the first range)."""
+        if self.tracking is None:
+            return self.target_ne_m, np.zeros(2)
+        est = self.tracking.target(self.sim_time_s())
+        if est is None:
+            return self.target_ne_m, np.zeros(2)
+        ff = est.velocity_ne_m_s if self.tracking.moving else np.zeros(2)
+        return est.position_ne_m, ff
 
     def _control(self, now: float) -> None:
         """One guidance step per own position sample."""
@@ -653,6 +686,13 @@ class Daemon:
             end_action=self.cfg.end_action,
             time_scale=self.cfg.time_scale,
         )
+        if self.cfg.estimate:
+            m.update(
+                estimate=True,
+                target_prior_sigma_m=self.cfg.target_prior_sigma_m,
+                target_model=self.cfg.target_model,
+                range_lag_s=self.cfg.range_lag_s,
+            )
         if self.cfg.origin_lla is not None:
             m.update(
                 origin_lat_deg=self.cfg.origin_lla[0],
@@ -668,6 +708,8 @@ class Daemon:
         d.on("GLOBAL_POSITION_INT", self._on_gpi)
         d.on("EKF_STATUS_REPORT", self._on_ekf)
         d.on("SYSTEM_TIME", self._on_system_time)
+        if self.cfg.estimate and self.cfg.range_source == "autopilot":
+            d.on("DISTANCE_SENSOR", self._on_range)
         d.on("STATUSTEXT", self._on_statustext)
         if self.cfg.log_path is not None:
             from bridge.flightlog import FlightLogWriter
@@ -683,6 +725,8 @@ class Daemon:
         try:
             await self.link.start()
             await self.exchange.start()
+            if self.tracking is not None:
+                await self.tracking.open()
             self.event("info", f"listening on {self.spec}; waiting for an autopilot HEARTBEAT")
             tick = asyncio.ensure_future(self._tick_loop())
             peer = asyncio.ensure_future(self._peer_loop())
@@ -704,6 +748,8 @@ class Daemon:
                     t.cancel()
                 await asyncio.gather(tick, peer, stopper, *self._tasks, return_exceptions=True)
         finally:
+            if self.tracking is not None:
+                await self.tracking.close()
             await self.exchange.close()
             await self.link.close()
             if self._flog is not None:

@@ -37,7 +37,8 @@ class _Proto(asyncio.DatagramProtocol):
 
 
 class PeerExchange:
-    """Send GLOBAL_POSITION_INT to peers; hand received ones to ``on_peer(msg)``."""
+    """Send GLOBAL_POSITION_INT to peers; hand received ones to ``on_peer(msg)``, and
+    range reports (DEBUG_FLOAT_ARRAY, ``bridge.mavlink.ranges``) to ``on_range(msg)``."""
 
     def __init__(
         self,
@@ -47,8 +48,10 @@ class PeerExchange:
         broadcast_port: int | None = None,
         broadcast_addr: str = "255.255.255.255",
         label: str = "",
+        on_range: Callable[[Any], None] | None = None,
     ) -> None:
         self._on_peer = on_peer
+        self._on_range = on_range
         self._listen = listen
         self._peers = peers
         self._bport = broadcast_port
@@ -93,9 +96,13 @@ class PeerExchange:
                 self._rx.clear()
             codec = self._rx[addr] = MavlinkCodec(255, 0)
         for msg in codec.parse_buffer(data):
-            if msg.get_type() == "GLOBAL_POSITION_INT":
+            kind = msg.get_type()
+            if kind == "GLOBAL_POSITION_INT":
                 self.received += 1
                 self._on_peer(msg)
+            elif kind == "DEBUG_FLOAT_ARRAY" and self._on_range is not None:
+                self.received += 1
+                self._on_range(msg)
 
     def send_position(self, gpi: Any) -> None:
         """Re-send the own GLOBAL_POSITION_INT fields under the vehicle's system id."""
@@ -105,7 +112,14 @@ class PeerExchange:
             gpi.time_boot_ms, gpi.lat, gpi.lon, gpi.alt, gpi.relative_alt,
             gpi.vx, gpi.vy, gpi.vz, gpi.hdg,
         )  # fmt: skip
-        data = self._tx.encode(msg)
+        self._send(self._tx.encode(msg))
+
+    def send_message(self, build: Callable[[Any], Any]) -> None:
+        """Send ``build(mav)`` (a pymavlink message) under the vehicle's system id."""
+        if self._tx is not None:
+            self._send(self._tx.encode(build(self._tx.mav)))
+
+    def _send(self, data: bytes) -> None:
         if self._unicast is not None:
             for p in self._peers:
                 self._unicast.sendto(data, p.as_tuple())

@@ -10,6 +10,7 @@ for the settle time. Uses the one metrics implementation. ``nf-sitl fly`` and
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -71,6 +72,8 @@ class FlightTracker:
     settle_s: float
     require_airborne: bool = True  # armed and above half the mission altitude
     stale_after_s: float = math.inf  # forget a vehicle not heard for this long
+    # A moving target: its position at a simulated time (judged about it, not target_ne_m).
+    target_at: Callable[[float], Array] | None = None
     vehicles: dict[int, VehicleView] = field(default_factory=dict)
     min_distance_seen_m: float = float("inf")
     _ok_since: float | None = None
@@ -140,9 +143,10 @@ class FlightTracker:
                 self.sim_time_s, len(vs), airborne, None, None, None, None, False, 0.0, modes
             )
         q = np.stack([v.ned_m[:2] for v in vs])
-        eta = float(eta_d(q, self.target_ne_m, self.cfg))
-        rad = float(radial_error(q, self.target_ne_m, self.cfg))
-        sp = float(spacing_error_deg(q, self.target_ne_m))
+        x = self.target_ne_m if self.target_at is None else self.target_at(self.sim_time_s)
+        eta = float(eta_d(q, x, self.cfg))
+        rad = float(radial_error(q, x, self.cfg))
+        sp = float(spacing_error_deg(q, x))
         mind = float(min_pair_distance_m(q)) if len(vs) > 1 else float("inf")
         collided = self.min_distance_seen_m < self.cfg.collision_radius_m
         ok = (airborne == len(vs) or not self.require_airborne) and mission_met(

@@ -30,6 +30,7 @@ from rich.table import Table
 
 from bridge.config import config_from_scenario
 from bridge.errors import BridgeError, ConfigError
+from bridge.estimation.target import TargetMotion
 from bridge.flightlog.analysis import analyze_log, json_safe
 from bridge.flightlog.latency import KEPT_UP_P99_S, latency_summary
 from bridge.flightlog.merge import merge
@@ -41,6 +42,7 @@ from bridge.mavlink.link import parse_url
 from bridge.teamview import FlightTracker, Status
 from mock_autopilot.dynamics import PRESETS
 from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
+from sitl.fly_estimate import RangeSimulator, Tee, estimate_from_args, with_estimate
 from sitl.gcs import GcsProtocol, tcp_feed
 from sitl.plan import FlightPlan, Ports, plan_flight
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
@@ -81,6 +83,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     p.add_argument("--verbose", action="store_true", help="echo every process's output")
+    e = p.add_argument_group("range-only tracking (docs/sitl.md, 'Flying on the estimate')")
+    e.add_argument(
+        "--estimate",
+        action="store_true",
+        help="the bridges estimate the target from simulated ranges and fly on the "
+        "estimate; they get only a prior drawn about the true target",
+    )
+    e.add_argument(
+        "--target-prior-sigma", type=float, default=30.0, metavar="M",
+        help="the prior's spread, m (default 30): its mean is the truth plus N(0, M^2)",
+    )  # fmt: skip
+    e.add_argument(
+        "--target-velocity", default="0,0", metavar="VN,VE",
+        help="the true target's velocity, m/s (mock only; default 0,0)",
+    )  # fmt: skip
+    e.add_argument(
+        "--target-turn-rate", type=float, default=0.0, metavar="DEG_S",
+        help="the true target's turn rate, deg/s, clockwise seen from above (mock only)",
+    )  # fmt: skip
     p.add_argument(
         "--strict-timeouts",
         action="store_true",
@@ -140,6 +161,7 @@ async def _watch(
     show: TextIO,
     live: bool,
     stop_requested: asyncio.Event,
+    on_tick: Any = None,
 ) -> FlightOutcome:
     started = time.monotonic()
     # Wall-clock guard in case the simulation clock stalls (no telemetry at all).
@@ -152,6 +174,8 @@ async def _watch(
             await asyncio.sleep(0.1)
             status = tracker.evaluate()
             wall = time.monotonic() - started
+            if on_tick is not None:
+                on_tick(status.sim_time_s)
             if view is not None:
                 view.update(status_table(status, scenario.n), refresh=True)
             elif wall - last_line >= 5.0:
@@ -168,6 +192,19 @@ async def _watch(
                 return FlightOutcome(False, status.sim_time_s, wall, "interrupted")
 
 
+def _journal_truth(
+    journal: FlightLogWriter, truth: tuple[Any, TargetMotion, float, MissionFrame], t: float
+) -> None:
+    """The true target on ``/target/state`` (the harness alone knows it)."""
+    x0, motion, radius, frame = truth
+    pos, vel = motion.at(x0, t)
+    lat, lon, _ = frame.to_geodetic(float(pos[0]), float(pos[1]), 0.0)
+    journal.target(
+        t, float(pos[0]), float(pos[1]), radius, lat_deg=lat, lon_deg=lon,
+        vn_m_s=float(vel[0]), ve_m_s=float(vel[1]),
+    )  # fmt: skip
+
+
 async def fly(
     scenario: Scenario,
     plan: FlightPlan,
@@ -178,6 +215,8 @@ async def fly(
     show: TextIO,
     journal: FlightLogWriter,
     judges: Sequence[str] = (),
+    feed: Any = None,
+    truth: tuple[Any, TargetMotion, float, MissionFrame] | None = None,
 ) -> FlightOutcome:
     """Run the plan's processes and judge the flight; ``judges``: TCP GCS links (ArduPilot
     SERIAL1) to read besides the UDP GCS socket."""
@@ -185,11 +224,12 @@ async def fly(
     stop_requested = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop_requested.set)
-    transport, _ = await loop.create_datagram_endpoint(lambda: GcsProtocol(tracker), sock=gcs_sock)
+    feed = tracker if feed is None else feed
+    transport, _ = await loop.create_datagram_endpoint(lambda: GcsProtocol(feed), sock=gcs_sock)
     sup = Supervisor(run_dir, stderr_echo(verbose))
     judge_links = [parse_url(url) for url in judges]
     feeds = [
-        asyncio.create_task(tcp_feed(link.host, link.port, tracker), name=f"judge {link}")
+        asyncio.create_task(tcp_feed(link.host, link.port, feed), name=f"judge {link}")
         for link in judge_links
     ]
     try:
@@ -200,9 +240,11 @@ async def fly(
         what = "the mock" if scenario.sim.simulator == "mock" else f"{len(plan.autopilots)} "
         what += "" if scenario.sim.simulator == "mock" else f"{scenario.sim.simulator} SITL"
         journal.event(0.0, "info", None, f"harness: started {what} and {len(plan.bridges)} bridges")
+        journal_truth = None if truth is None else (lambda t: _journal_truth(journal, truth, t))
         outcome = await _watch(
-            sup, tracker, scenario, show, show.isatty() and not verbose, stop_requested
-        )
+            sup, tracker, scenario, show, show.isatty() and not verbose, stop_requested,
+            journal_truth,
+        )  # fmt: skip
         journal.event(
             outcome.sim_time_s,
             "info" if outcome.criteria_held else "warning",
@@ -363,6 +405,10 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     run_dir = run_dir.parent / f"{run_dir.name}.d"
     start_unix_ns = time.time_ns()
 
+    est = estimate_from_args(args)
+    truth_lat_lon = tuple(float(v) for v in scenario.mission["target"])
+    cfg = scenario.mission_config()
+    rangesim: RangeSimulator | None = None
     gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         gcs_sock.bind(("127.0.0.1", 0))
@@ -370,9 +416,13 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         ports, firmware = plan_autopilots(
             scenario, args, run_dir.resolve(), gcs_sock.getsockname()[1]
         )
+        range_ports: list[int] = []
+        if est is not None:
+            scenario, range_ports = with_estimate(scenario, est, cfg, bool(firmware))
         plan = plan_flight(
-            scenario, ports, run_dir.resolve(), start_unix_ns, args.strict_timeouts, firmware
-        )
+            scenario, ports, run_dir.resolve(), start_unix_ns, args.strict_timeouts, firmware,
+            range_ports=range_ports,
+        )  # fmt: skip
         plan.scenario_path.write_text(plan.scenario_toml)
         # The bridges' own reader validates the mission tables: fail here, with the key
         # named, rather than in N processes after the mock has started.
@@ -382,34 +432,49 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             for spec in plan.processes:
                 print(spec.shell(), file=out)
             return 0
-        cfg = scenario.mission_config()
-        lat0, lon0 = (float(v) for v in scenario.mission["target"])
+        lat0, lon0 = (float(v) for v in truth_lat_lon)
         origin = scenario.mission.get("origin")
         frame = (
             MissionFrame(*(float(v) for v in origin))
             if origin
             else MissionFrame(lat0, lon0, scenario.sim.home[2])
         )
-        target = frame.to_ne_m(lat0, lon0)
+        target = np.asarray(frame.to_ne_m(lat0, lon0))
+        target_at = None if est is None else (lambda t: est.motion.at(target, t)[0])
         tracker = FlightTracker(
             n=scenario.n,
             frame=frame,
-            target_ne_m=np.asarray(target),
+            target_ne_m=target,
             cfg=cfg,
             altitude_m=float(scenario.mission.get("altitude_m", 20.0)),
             settle_s=scenario.settle_s,
+            target_at=target_at,
         )
+        rangesim = None
+        if est is not None and firmware:
+            rangesim = RangeSimulator(
+                est, frame, target, cfg,
+                {fw.sysid: ("127.0.0.1", range_ports[i]) for i, fw in enumerate(firmware)},
+                scenario.sim.seed, lambda t: est.motion.at(target, t)[0],
+            )  # fmt: skip
+        truth = None if est is None else (target, est.motion, cfg.radius_m, frame)
         show = sys.stderr
         journal_path = run_dir / "harness.mcap"
         with FlightLogWriter(
             journal_path, mission=flight_mission(scenario), start_unix_ns=start_unix_ns
         ) as journal:
             judges = [fw.judge for fw in firmware if fw.judge is not None]
+            feed = tracker if rangesim is None else Tee(tracker, rangesim)
             outcome = asyncio.run(
-                fly(scenario, plan, gcs_sock, tracker, run_dir, args.verbose, show, journal, judges)
-            )
+                fly(
+                    scenario, plan, gcs_sock, tracker, run_dir, args.verbose, show, journal,
+                    judges, feed=feed, truth=truth,
+                )
+            )  # fmt: skip
     finally:
         gcs_sock.close()
+        if rangesim is not None:
+            rangesim.close()
 
     missing = [p for p in plan.vehicle_logs if not p.exists()]
     if missing:

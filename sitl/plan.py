@@ -112,7 +112,11 @@ def _script(name: str) -> str:
 
 
 def bridge_scenario(
-    scenario: Scenario, ports: Ports, run_dir: Path, connects: Sequence[str] | None = None
+    scenario: Scenario,
+    ports: Ports,
+    run_dir: Path,
+    connects: Sequence[str] | None = None,
+    range_ports: Sequence[int] = (),
 ) -> dict[str, Any]:
     """The resolved scenario the bridges read: the mission tables plus [[vehicles]].
 
@@ -127,6 +131,8 @@ def bridge_scenario(
         }
         for i in range(scenario.n)
     ]
+    for v, port in zip(vehicles, range_ports, strict=False):
+        v["range_source"] = f"udpin:127.0.0.1:{port}"
     doc: dict[str, Any] = {"name": scenario.name, "mission": dict(scenario.mission)}
     for key in ("guidance", "peers", "bridge"):
         table = getattr(scenario, key)
@@ -143,6 +149,7 @@ def plan_flight(
     start_unix_ns: int,
     strict_timeouts: bool = False,
     firmware: Sequence[FirmwareVehicle] = (),
+    range_ports: Sequence[int] = (),
 ) -> FlightPlan:
     """Process specs for the autopilots and one nf-bridge per vehicle.
 
@@ -178,7 +185,7 @@ def plan_flight(
         autopilots = (ProcessSpec(name="mock", argv=mock_argv),)
         connects = None
     scenario_path = run_dir / "scenario.toml"
-    doc = bridge_scenario(scenario, ports, run_dir, connects)
+    doc = bridge_scenario(scenario, ports, run_dir, connects, range_ports)
     bridges = tuple(
         ProcessSpec(
             name=f"bridge{i}",

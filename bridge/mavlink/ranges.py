@@ -62,3 +62,47 @@ def decode_range(msg: Any) -> RangeReading | None:
     if not msg.min_distance <= msg.current_distance <= msg.max_distance:
         return None
     return RangeReading(msg.time_boot_ms / 1000.0, msg.current_distance / 100.0)
+
+
+# -- between bridges -----------------------------------------------------------------------
+# A peer's range travels as a common-dialect DEBUG_FLOAT_ARRAY named REPORT_NAME from the
+# measuring vehicle's system id: time_usec is the team-clock stamp (UTC microseconds,
+# bridge.tracking), data = [range_m, variance_m2, north_m, east_m, down_m] with the vehicle
+# where it measured, in the mission frame the team shares (the same --target / --origin
+# that puts the circle in the same place for every bridge). float32 is ~0.1 mm at 1 km.
+REPORT_NAME = "NF_RANGE"
+REPORT_FORMAT = 1  # array_id: the layout of data
+
+
+@dataclass(frozen=True)
+class PeerRange:
+    """One peer's measurement as it came off the wire."""
+
+    sysid: int
+    team_us: int
+    range_m: float
+    variance_m2: float
+    vehicle_ned_m: tuple[float, float, float]
+
+
+def encode_report(
+    mav: Any, team_us: int, range_m: float, variance_m2: float, ned_m: tuple[float, ...]
+) -> Any:
+    data = [float(range_m), float(variance_m2), *(float(x) for x in ned_m[:3])]
+    return mav.debug_float_array_encode(
+        int(team_us), REPORT_NAME.encode(), REPORT_FORMAT, data + [0.0] * (58 - len(data))
+    )
+
+
+def decode_report(msg: Any) -> PeerRange | None:
+    """The range in a DEBUG_FLOAT_ARRAY, or None if it is another debug array."""
+    if msg.get_type() != "DEBUG_FLOAT_ARRAY" or msg.array_id != REPORT_FORMAT:
+        return None
+    name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")
+    if name.rstrip("\x00") != REPORT_NAME:
+        return None
+    d = msg.data
+    return PeerRange(
+        msg.get_srcSystem(), int(msg.time_usec), float(d[0]), float(d[1]),
+        (float(d[2]), float(d[3]), float(d[4])),
+    )  # fmt: skip

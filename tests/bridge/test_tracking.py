@@ -1,0 +1,145 @@
+"""The bridge's tracking core (bridge/tracking.py) and its wire formats (bridge/mavlink/ranges.py).
+
+Bridges are fed through real MAVLink bytes (encode, parse, decode), as the daemon does."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bridge.estimation.ekf import StaticTarget
+from bridge.estimation.ranging import slant_range_m
+from bridge.estimation.team_filter import FilterSpec
+from bridge.guidance.config import MissionConfig
+from bridge.guidance.fisher import range_variance_m2
+from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.ranges import (
+    RangeReading,
+    decode_range,
+    decode_report,
+    encode_range,
+    encode_report,
+)
+from bridge.tracking import TEAM_EPOCH_US, OnboardTracker, peer_report, team_seconds
+
+CFG = MissionConfig(radius_m=30.0)
+UTC0_US = TEAM_EPOCH_US + 3_600_000_000  # the flight starts an hour into the epoch
+
+
+def wire(msg, src: int = 1):  # type: ignore[no-untyped-def]
+    """Encode under system id ``src`` and decode, as a receiver sees it."""
+    tx, rx = MavlinkCodec(src, 191), MavlinkCodec(255, 0)
+    (out,) = rx.parse_buffer(tx.encode(msg))
+    return out
+
+
+def test_distance_sensor_round_trip_and_what_is_not_a_target_range() -> None:
+    mav = MavlinkCodec(1, 158).mav
+    r = decode_range(wire(encode_range(mav, 123_456, 53.217)))
+    assert r == RangeReading(123.456, 53.22)  # 1 cm steps
+    assert decode_range(wire(encode_range(mav, 1, 700.0))) is None  # beyond 655.34 m
+    rangefinder = mav.distance_sensor_encode(1, 10, 4000, 523, 0, 0, 25, 255)  # downward lidar
+    assert decode_range(wire(rangefinder)) is None
+
+
+def test_peer_report_round_trip_and_foreign_debug_arrays() -> None:
+    mav = MavlinkCodec(7, 191).mav
+    pr = decode_report(wire(encode_report(mav, UTC0_US + 5, 51.25, 3.5, (10.5, -20.25, -12.0)), 7))
+    assert pr is not None
+    assert (pr.sysid, pr.team_us, pr.range_m, pr.variance_m2) == (7, UTC0_US + 5, 51.25, 3.5)
+    assert pr.vehicle_ned_m == (10.5, -20.25, -12.0)
+    other = mav.debug_float_array_encode(1, b"OTHER", 1, [1.0] * 58)
+    assert decode_report(wire(other)) is None
+
+
+def _tracker(sysid: int, lag_s: float = 0.5) -> OnboardTracker:
+    spec = FilterSpec(prior_sigma_m=20.0, model=StaticTarget())
+    return OnboardTracker(sysid, spec, CFG, np.array([8.0, -6.0]), lag_s)
+
+
+def test_a_range_needs_the_team_clock_and_a_position() -> None:
+    tr = _tracker(1)
+    assert tr.on_own_range(RangeReading(10.0, 40.0)) is None and tr.no_clock == 1
+    tr.on_system_time(UTC0_US, 0)
+    assert tr.on_own_range(RangeReading(10.0, 40.0)) is None and tr.no_position == 1
+    tr.on_position(9.9, np.array([0.0, 0.0, -10.0]))
+    tr.on_position(10.1, np.array([2.0, 4.0, -10.0]))
+    done = tr.on_own_range(RangeReading(10.0, 40.0))
+    assert done is not None
+    report, us = done
+    assert us == UTC0_US + 10_000_000 and report.t_s == team_seconds(us)
+    assert report.vehicle_ned_m == pytest.approx((1.0, 2.0, -10.0))  # interpolated
+    assert report.variance_m2 == pytest.approx(float(range_variance_m2(np.asarray(40.0), CFG)))
+
+
+def test_two_boot_clocks_one_team_clock() -> None:
+    """Vehicles booted at different times stamp one instant alike (UTC from SYSTEM_TIME)."""
+    a, b = _tracker(1), _tracker(2)
+    a.on_system_time(UTC0_US + 20_000_000, 20_000)  # booted at UTC0
+    b.on_system_time(UTC0_US + 20_000_000, 7_500)  # booted 12.5 s later
+    assert a.now_s(30.0) == b.now_s(17.5)
+    assert a.now_s(30.0) != b.now_s(30.0)
+
+
+def test_bridges_exchanging_reports_agree_bit_for_bit_and_find_the_target() -> None:
+    """Three bridges on the circle, each hearing its own ranges and the others' through
+    the wire: identical estimates, within 3 sigma of the truth, near the bound."""
+    truth = np.array([3.0, -4.0])
+    n, rate = 3, 10.0
+    trackers = [_tracker(i + 1) for i in range(n)]
+    boot_offset_s = [0.0, 4.2, 9.7]  # each autopilot booted at its own time
+    for tr, off in zip(trackers, boot_offset_s, strict=True):
+        tr.on_system_time(UTC0_US + round(off * 1e6), 0)
+    rng = np.random.default_rng(5)
+    mav = [MavlinkCodec(i + 1, 191).mav for i in range(n)]
+    for k in range(int(60 * rate)):
+        t = k / rate  # seconds since UTC0
+        for i, (tr, off) in enumerate(zip(trackers, boot_offset_s, strict=True)):
+            boot = t - off
+            ang = 2 * math.pi * i / n + 0.01 * t
+            q = np.array([30.0 * math.cos(ang), 30.0 * math.sin(ang), -10.0])
+            tr.on_position(boot, q)
+            s = float(slant_range_m(q[None, :], truth)[0])
+            z = s + math.sqrt(float(range_variance_m2(np.asarray(s), CFG))) * rng.standard_normal()
+            done = tr.on_own_range(RangeReading(round(boot * 1000) / 1000.0, round(z * 100) / 100))
+            assert done is not None
+            report, us = done
+            pr = decode_report(
+                wire(encode_report(mav[i], us, report.range_m, report.variance_m2,
+                                   report.vehicle_ned_m), i + 1)
+            )  # fmt: skip
+            assert pr is not None
+            for other in trackers:
+                if other is not tr:
+                    other.on_peer_report(
+                        peer_report(pr.sysid, pr.team_us, pr.range_m, pr.variance_m2,
+                                    pr.vehicle_ned_m)
+                    )  # fmt: skip
+        now = team_seconds(UTC0_US + round(t * 1e6))
+        for tr in trackers:
+            tr.update(now)
+    ests = [tr.estimate() for tr in trackers]
+    assert all(e is not None for e in ests)
+    first = ests[0]
+    assert first is not None
+    for e in ests[1:]:
+        assert e is not None
+        assert np.array_equal(e.position_ne_m, first.position_ne_m)
+        assert np.array_equal(e.cov_ne_m2, first.cov_ne_m2)
+    err = float(np.linalg.norm(first.position_ne_m - truth))
+    sigma = math.sqrt(float(np.trace(first.cov_ne_m2)))
+    assert first.decided and err < 3.0 * sigma, (err, sigma)
+    assert sigma < 0.5  # 1800 ranges of about 1 m each: well below the 20 m prior
+    assert all(tr.exchange.late == 0 for tr in trackers)
+
+
+def test_a_report_older_than_what_was_fused_is_counted_late() -> None:
+    tr = _tracker(1, lag_s=0.5)
+    tr.on_system_time(UTC0_US, 0)
+    tr.on_position(1.0, np.array([30.0, 0.0, -10.0]))
+    assert tr.on_own_range(RangeReading(1.0, 31.0)) is not None
+    assert tr.update(team_seconds(UTC0_US + 2_000_000)) == 1
+    late = peer_report(2, UTC0_US + 1_200_000, 30.0, 1.0, (0.0, 30.0, -10.0))
+    assert not tr.on_peer_report(late) and tr.exchange.late == 1
