@@ -8,6 +8,7 @@ import hashlib
 import logging
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from bridge.errors import BridgeError, ConfigError
 from mock_autopilot.config import MAX_VEHICLES, MockConfig
@@ -24,14 +25,28 @@ DEFAULT_GCS_PORT = 14550
 EXIT_PORT = 3
 
 
-def _floats(text: str, n: int, name: str) -> tuple[float, ...]:
+def _floats(text: str, n: int, name: str, fix: str = "") -> tuple[float, ...]:
     parts = text.split(",")
     if len(parts) != n:
-        raise ConfigError(name, text, f"expected {n} comma-separated numbers")
+        raise ConfigError(name, text, f"expected {n} comma-separated numbers", fix)
     try:
         return tuple(float(p) for p in parts)
     except ValueError:
-        raise ConfigError(name, text, "not a number") from None
+        raise ConfigError(name, text, "not a number", fix) from None
+
+
+def _float(text: str, name: str, fix: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ConfigError(name, text, "not a number", fix) from None
+
+
+def _int(text: str, name: str, fix: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(name, text, "not an integer", fix) from None
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -181,6 +196,55 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="override a personality parameter at boot (repeatable)",
     )
+    g = p.add_argument_group(
+        "target and range sensor",
+        "A simulated ground target, and on every vehicle a sensor of its slant range to "
+        "it, sent as DISTANCE_SENSOR (bridge/mavlink/ranges.py) wherever the vehicle's "
+        "telemetry goes (docs/mock_autopilot.md, 'Target and range sensor'). Times are "
+        "simulated time; without --target there is neither. A value starting with a minus "
+        "needs the = form, e.g. --target=-33.86,151.21 or --target-velocity=-1,0 (else it "
+        "is read as a flag).",
+    )
+    g.add_argument(
+        "--target",
+        default=None,
+        metavar="LAT,LON",
+        help="start of the target (deg); it is on the ground at instance 0's home altitude",
+    )
+    g.add_argument(
+        "--target-velocity",
+        default=None,
+        metavar="VN,VE",
+        help="target velocity north, east at t = 0 (m/s; default 0,0: it stands still)",
+    )
+    g.add_argument(
+        "--target-turn-rate",
+        default=None,
+        metavar="DEG_S",
+        help="constant turn rate of the target's velocity (deg/s, positive = clockwise "
+        "seen from above; default 0)",
+    )
+    g.add_argument(
+        "--range-rate",
+        default=None,
+        metavar="HZ",
+        help="range measurements per simulated second, per vehicle, on the ground too (default 10)",
+    )
+    g.add_argument(
+        "--range-model",
+        default=None,
+        metavar="B2,B1,SIGMA0",
+        help="range noise: z = s + sqrt(b1 (b2 - s)^2 + sigma0) n at slant range s, with "
+        "b2 in m and sigma0 in m^2 (default 50,0.1,1.0: the mission's radius_m, b1, "
+        "sigma0_m2)",
+    )
+    g.add_argument(
+        "--range-seed",
+        default=None,
+        metavar="S",
+        help="seed of the range noise; vehicle i draws from numpy's Generator seeded with "
+        "(S, i) (default 0)",
+    )
     g = p.add_argument_group("signing")
     g.add_argument(
         "--signing-key",
@@ -246,7 +310,50 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
         param_overrides=tuple(_param(t) for t in args.param),
         signing_key=_signing_key(args.signing_key),
         allow_unsigned=args.allow_unsigned,
+        **_target_fields(args),
     )
+
+
+def _target_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """MockConfig's target and range-sensor fields from their flags (checked there)."""
+    given = {
+        "target_velocity": args.target_velocity,
+        "target_turn_rate": args.target_turn_rate,
+        "range_rate": args.range_rate,
+        "range_model": args.range_model,
+        "range_seed": args.range_seed,
+    }
+    if args.target is None:
+        for name, text in given.items():
+            if text is not None:
+                flag = "--" + name.replace("_", "-")
+                raise ConfigError(
+                    name, text, "has no effect without --target",
+                    f"give --target LAT,LON too, or drop {flag}",
+                )  # fmt: skip
+        return {}
+    lat, lon = _floats(args.target, 2, "target", "give --target LAT,LON in degrees")
+    out: dict[str, Any] = {"target_lat_lon_deg": (lat, lon)}
+    if args.target_velocity is not None:
+        out["target_velocity_ne_m_s"] = _floats(
+            args.target_velocity, 2, "target_velocity", "give --target-velocity VN,VE in m/s"
+        )
+    if args.target_turn_rate is not None:
+        out["target_turn_rate_deg_s"] = _float(
+            args.target_turn_rate, "target_turn_rate", "give --target-turn-rate in deg/s"
+        )
+    if args.range_rate is not None:
+        out["range_rate_hz"] = _float(args.range_rate, "range_rate", "give --range-rate in Hz")
+    if args.range_model is not None:
+        out["range_model"] = _floats(
+            args.range_model, 3, "range_model",
+            "give --range-model B2,B1,SIGMA0, e.g. 50,0.1,1.0",
+        )  # fmt: skip
+    if args.range_seed is not None:
+        out["range_seed"] = _int(
+            args.range_seed, "range_seed", "give --range-seed S, an integer >= 0"
+        )
+    return out
 
 
 def _signing_key(text: str | None) -> bytes | None:
@@ -284,6 +391,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg.base_port + 40,
             cfg.speed,
         )
+        if cfg.target_lat_lon_deg is not None:
+            log.info(
+                "target from %.7f,%.7f at %.1f m, velocity %s m/s, turning %g deg/s; "
+                "ranges at %g Hz, model %s, seed %d",
+                *cfg.target_lat_lon_deg, cfg.home_alt_m, cfg.target_velocity_ne_m_s,
+                cfg.target_turn_rate_deg_s, cfg.range_rate_hz, cfg.range_model, cfg.range_seed,
+            )  # fmt: skip
 
     try:
         asyncio.run(run(cfg, ready))

@@ -7,6 +7,10 @@ Ports (contract, PX4 SITL's convention without its cap): instance ``i`` has syst
 Homes: instance 0 at ``home``; the others at ``spacing_m`` apart, on a line towards
 ``line_bearing_deg`` (default 90 = east) or on a square grid (rows north, columns east),
 converted with pymap3d so the geodesy matches the bridge's mission frame.
+
+Target: with ``target_lat_lon_deg`` set, a simulated ground target at instance 0's home
+altitude, moving by ``TargetMotion(target_velocity_ne_m_s, target_turn_rate_deg_s)``,
+and a range sensor on every vehicle (``mock_autopilot.rangesensor``); None: neither.
 """
 
 from __future__ import annotations
@@ -17,13 +21,18 @@ from dataclasses import dataclass
 import pymap3d
 
 from bridge.errors import ConfigError
+from bridge.estimation.target import TargetMotion
 from mock_autopilot.dynamics import preset
+from mock_autopilot.geodesy import geodetic_to_ned
 from mock_autopilot.personality import PERSONALITIES
+from mock_autopilot.rangesensor import RangeModel, RangeSensorConfig, SimTarget
 from mock_autopilot.vehicle import VehicleConfig
 
 __all__ = ["MockConfig"]
 
 MAX_VEHICLES = 40  # base_port + i must stay below base_port + 40 (the send-from ports)
+#: Fastest range sensor (simulated Hz), as for the telemetry streams.
+MAX_RANGE_HZ = 1000.0
 
 
 @dataclass(frozen=True)
@@ -58,6 +67,15 @@ class MockConfig:
     #: drop unsigned/badly signed input unless ``allow_unsigned``.
     signing_key: bytes | None = None
     allow_unsigned: bool = False
+    #: The simulated target's start (deg); None = no target and no range sensor.
+    target_lat_lon_deg: tuple[float, float] | None = None
+    target_velocity_ne_m_s: tuple[float, float] = (0.0, 0.0)
+    #: Positive = clockwise seen from above (north towards east).
+    target_turn_rate_deg_s: float = 0.0
+    range_rate_hz: float = 10.0
+    #: (b2 m, b1, sigma0 m^2) of the variance b1 (b2 - s)^2 + sigma0.
+    range_model: tuple[float, float, float] = (50.0, 0.1, 1.0)
+    range_seed: int = 0
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicles <= MAX_VEHICLES:
@@ -120,6 +138,57 @@ class MockConfig:
 
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ConfigError("signing_key", len(self.signing_key), "must be 32 bytes")
+        self._check_target()
+
+    def _check_target(self) -> None:
+        if self.target_lat_lon_deg is not None:
+            lat, lon = self.target_lat_lon_deg
+            fix = "give --target LAT,LON in degrees"
+            if not (math.isfinite(lat) and -90.0 < lat < 90.0):
+                raise ConfigError("target", lat, "latitude must be in (-90, 90)", fix)
+            if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
+                raise ConfigError("target", lon, "longitude must be in [-180, 180]", fix)
+        if not all(math.isfinite(v) for v in self.target_velocity_ne_m_s):
+            raise ConfigError(
+                "target_velocity", self.target_velocity_ne_m_s, "must be finite",
+                "give --target-velocity VN,VE in m/s, e.g. 1.5,0",
+            )  # fmt: skip
+        if not math.isfinite(self.target_turn_rate_deg_s):
+            raise ConfigError(
+                "target_turn_rate", self.target_turn_rate_deg_s, "must be finite",
+                "give --target-turn-rate in deg/s, positive = clockwise seen from above",
+            )  # fmt: skip
+        if not (math.isfinite(self.range_rate_hz) and 0.0 < self.range_rate_hz <= MAX_RANGE_HZ):
+            raise ConfigError(
+                "range_rate", self.range_rate_hz, f"must be > 0 and <= {MAX_RANGE_HZ:g}",
+                "give --range-rate in measurements per simulated second",
+            )  # fmt: skip
+        b2, b1, sigma0 = self.range_model
+        fix = "give --range-model B2,B1,SIGMA0, e.g. 50,0.1,1.0"
+        if not all(math.isfinite(x) for x in self.range_model):
+            raise ConfigError("range_model", self.range_model, "must be finite numbers", fix)
+        if b2 <= 0.0:
+            raise ConfigError("range_model", self.range_model, "b2 (m) must be > 0", fix)
+        if b1 < 0.0 or sigma0 < 0.0:
+            raise ConfigError(
+                "range_model", self.range_model, "b1 and sigma0 (m^2) must be >= 0", fix
+            )
+        if isinstance(self.range_seed, bool) or not (
+            isinstance(self.range_seed, int) and self.range_seed >= 0
+        ):
+            raise ConfigError(
+                "range_seed", self.range_seed, "must be an integer >= 0", "e.g. --range-seed 7"
+            )
+
+    def sim_target(self) -> SimTarget | None:
+        """The simulated target, on the ground at instance 0's home altitude (or None)."""
+        if self.target_lat_lon_deg is None:
+            return None
+        lat, lon = self.target_lat_lon_deg
+        motion = TargetMotion(
+            self.target_velocity_ne_m_s, math.radians(self.target_turn_rate_deg_s)
+        )
+        return SimTarget(lat, lon, self.home_alt_m, motion)
 
     def offboard_port(self, instance: int) -> int:
         return self.base_port + instance
@@ -141,6 +210,19 @@ class MockConfig:
         lat, lon, alt = pymap3d.ned2geodetic(
             n, e, 0.0, self.home_lat_deg, self.home_lon_deg, self.home_alt_m
         )
+        target = self.sim_target()
+        ranges = None
+        if target is not None:
+            ranges = RangeSensorConfig(
+                target=target,
+                home_ned_m=geodetic_to_ned(
+                    float(lat), float(lon), float(alt),
+                    target.lat_deg, target.lon_deg, target.alt_m,
+                ),
+                rate_hz=self.range_rate_hz,
+                model=RangeModel(*self.range_model),
+                seed=self.range_seed,
+            )  # fmt: skip
         return VehicleConfig(
             personality=PERSONALITIES[self.personality],
             sysid=self.sysid_base + instance,
@@ -158,6 +240,7 @@ class MockConfig:
             seed=self.seed,
             unix_start_us=unix_start_us,
             param_overrides=self.param_overrides,
+            ranges=ranges,
         )
 
 

@@ -8,6 +8,9 @@ differences of pymap3d over +-1 m) within ``ANCHOR_RADIUS_M`` of it, re-anchorin
 exactly when the vehicle moves further. The expansion error is below
 ``r**2 / R_earth`` ~ 0.4 mm at 50 m, under the wire resolution of GLOBAL_POSITION_INT
 (1e-7 deg ~ 1.1 cm, 1 mm altitude).
+
+The other way, :func:`geodetic_to_ned` is pymap3d's ``geodetic2ned`` as it stands: it
+runs once per vehicle at start (a home in the simulated target's frame), never per message.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import math
 
 import pymap3d
 
-__all__ = ["ANCHOR_RADIUS_M", "NedToGeodetic"]
+__all__ = ["ANCHOR_RADIUS_M", "NedToGeodetic", "geodetic_to_ned"]
 
 ANCHOR_RADIUS_M = 50.0
 
@@ -60,3 +63,12 @@ class NedToGeodetic:
             g[1] + jn[1] * dn + je[1] * de + jd[1] * dd,
             g[2] + jn[2] * dn + je[2] * de + jd[2] * dd,
         )
+
+
+def geodetic_to_ned(
+    lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: float, lon0_deg: float, alt0_m: float
+) -> tuple[float, float, float]:
+    """``(lat, lon, alt)`` -> ``(north, east, down)`` metres about ``(lat0, lon0, alt0)``,
+    exactly (WGS-84, pymap3d); the inverse of :class:`NedToGeodetic`."""
+    n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, lat0_deg, lon0_deg, alt0_m)
+    return float(n), float(e), float(d)

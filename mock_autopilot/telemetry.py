@@ -13,12 +13,18 @@ from typing import TYPE_CHECKING, Any
 
 from bridge.mavlink.autopilots import TYPE_MASK_POSITION
 from bridge.mavlink.codec import mavlink2
+from bridge.mavlink.ranges import encode_range
 from mock_autopilot.dynamics import wander_ne
 
 if TYPE_CHECKING:
+    from mock_autopilot.rangesensor import RangeSample
     from mock_autopilot.vehicle import Vehicle, VehicleConfig
 
 Msg = Any
+
+#: Only builds message objects (``*_encode`` keeps no state); each peer's codec encodes
+#: them with its own sequence numbers and signing, as for every other message here.
+_BUILDER = mavlink2.MAVLink(None)
 
 MAV_TYPE_QUADROTOR = 2
 MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 3, 4
@@ -146,6 +152,13 @@ def build(v: Vehicle, name: str, now_s: float, noise: tuple[float, float, float]
         flags = _EKF_READY if v.ekf_ready(now_s) else _EKF_INIT
         return mavlink2.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
     return None
+
+
+def range_message(v: Vehicle, sample: RangeSample) -> Msg:
+    """DISTANCE_SENSOR carrying one target range (``bridge.mavlink.ranges``), stamped
+    with the vehicle's boot clock at the time it was measured."""
+    t_ms = round((sample.t_s - v.boot_s) * 1000.0) & 0xFFFFFFFF
+    return encode_range(_BUILDER, t_ms, sample.range_m)
 
 
 def position_target(v: Vehicle, t_ms: int) -> Msg:

@@ -28,6 +28,9 @@ Behaviour reproduced (see docs/mock_autopilot.md for the full table):
 * Input that is not for us (other target system/component), setpoints in a frame or
   type_mask the personality does not accept, and non-finite numbers are ignored; the
   setpoint cases produce one STATUSTEXT warning per distinct cause.
+* With a simulated target (``VehicleConfig.ranges``), a range sensor
+  (:mod:`mock_autopilot.rangesensor`) measured at its own instants of simulated time,
+  inside the physics steps, sent as DISTANCE_SENSOR with the telemetry.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ from mock_autopilot.geodesy import NedToGeodetic
 from mock_autopilot.mavconst import SEV_CRITICAL, SEV_INFO, SEV_WARNING, LandedState
 from mock_autopilot.params import ParamStore
 from mock_autopilot.personality import Personality
+from mock_autopilot.rangesensor import RangeSensor, RangeSensorConfig
 from mock_autopilot.streams import StreamScheduler
 
 __all__ = ["LandedState", "Setpoint", "Vehicle", "VehicleConfig"]
@@ -104,6 +108,8 @@ class VehicleConfig:
     seed: int = 0
     unix_start_us: int = 0
     param_overrides: tuple[tuple[str, float], ...] = ()
+    #: The simulated target's range sensor; None: no target, no sensor.
+    ranges: RangeSensorConfig | None = None
 
     @cached_property
     def model(self) -> Dynamics:
@@ -184,6 +190,9 @@ class Vehicle(CommandHandlers, GcsProtocol):
             for name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
                 rates[name] = cfg.telemetry_hz
         self.streams = StreamScheduler(rates, now_s)
+        self.ranges = (
+            RangeSensor(cfg.ranges, cfg.instance, now_s) if cfg.ranges is not None else None
+        )
         self._outbox: list[Msg] = []
         self._handlers = {
             "COMMAND_LONG": self._on_command_long,
@@ -222,8 +231,11 @@ class Vehicle(CommandHandlers, GcsProtocol):
         return self._flush()
 
     def next_deadline(self) -> float:
-        """Simulated time of the next due stream (the shell sleeps until then)."""
-        return self.streams.next_deadline()
+        """Simulated time of the next due stream or range (the shell sleeps until then)."""
+        deadline = self.streams.next_deadline()
+        if self.ranges is not None:
+            deadline = min(deadline, self.ranges.next_s)
+        return deadline
 
     @property
     def time_boot_ms(self) -> int:
@@ -249,9 +261,24 @@ class Vehicle(CommandHandlers, GcsProtocol):
         while self.t_s < now_s - 1e-12:
             grid_next = (math.floor(self.t_s / GRID_S + 1e-9) + 1) * GRID_S
             t_next = min(grid_next, now_s)
+            t0_s, s = self.t_s, self.state
+            ned0_m = (s.north_m, s.east_m, s.down_m)
             self._integrate(t_next - self.t_s, t_next)
             self.t_s = t_next
+            if self.ranges is not None:
+                self._measure_ranges(self.ranges, t0_s, ned0_m)
             self._timers(self.t_s)
+
+    def _measure_ranges(
+        self, sensor: RangeSensor, t0_s: float, ned0_m: tuple[float, float, float]
+    ) -> None:
+        # Here rather than in step(): a range falls due inside a physics step whether the
+        # step was driven by a tick or by an inbound message, and is measured where the
+        # vehicle was at that instant, not where it is when the shell next wakes.
+        s = self.state
+        ned1_m = (s.north_m, s.east_m, s.down_m)
+        for sample in sensor.sample(t0_s, ned0_m, self.t_s, ned1_m):
+            self._outbox.append(telemetry.range_message(self, sample))
 
     def _integrate(self, dt_s: float, t_end_s: float) -> None:
         cmd = self._command(dt_s, t_end_s)
