@@ -64,6 +64,8 @@ def test_help_explains_every_flag() -> None:
         "--vehicles", "--personality", "--base-port", "--gcs-port", "--speed", "--home",
         "--spacing-m", "--layout", "--seed", "--sysid-base", "--tau-s", "--wind",
         "--pos-noise-m", "--ekf-init-s", "--failsafe", "--telemetry-hz", "--param",
+        "--target", "--target-velocity", "--target-turn-rate", "--range-rate",
+        "--range-model", "--range-seed", "DISTANCE_SENSOR",
     ]:  # fmt: skip
         assert flag in out
     bad = subprocess.run([*MOCK, "--speed", "0"], capture_output=True, text=True, timeout=30)
