@@ -6,8 +6,9 @@ a measurement is stamped on the team clock and carries where the vehicle was:
 
 - **Team clock**: the autopilot's UTC (SYSTEM_TIME ``time_unix_usec``, GNSS time on a
   real vehicle), in integer microseconds since ``TEAM_EPOCH_US``. A range taken at boot
-  time ``b`` is at ``utc_at_sync + (b - boot_at_sync)``; integers, so every bridge turns
-  a report's stamp into the same float. Without SYSTEM_TIME a range is not used
+  time ``b`` is at ``utc_at_sync + (b - boot_at_sync)``, the offset latched at the first
+  SYSTEM_TIME (``on_system_time``); integers, so every bridge turns a report's stamp
+  into the same float. Without SYSTEM_TIME a range is not used
   (``no_clock``): ranges on two unrelated boot clocks cannot be ordered.
 - **Where**: the own position at the measurement's time, interpolated in the recent
   GLOBAL_POSITION_INT samples (``no_position`` if the time is outside them by more
@@ -80,13 +81,25 @@ class OnboardTracker:
         self.exchange = RangeExchange(lag_s)
         self.filter: TargetFilter | None = None
         self._utc_minus_boot_us: int | None = None
+        self._last_boot_ms: int | None = None
         self._positions: deque[tuple[float, Array]] = deque()
         self.no_clock = 0
         self.no_position = 0
 
     # -- inputs -----------------------------------------------------------------------------
     def on_system_time(self, time_unix_usec: int, time_boot_ms: int) -> None:
-        if time_unix_usec > 0:
+        """Latch UTC - boot time at the first SYSTEM_TIME (again after a reboot only).
+
+        Latched, not followed: PX4 SITL's UTC is the host's wall clock, which above real
+        time runs slower than its boot clock (0.26 s per boot second at 3.8x, measured),
+        so following it would step the team clock back every second and make the
+        exchange drop what came after as late. Latched, the team clock runs at the
+        autopilot's own rate; at real time, as in flight, the two are the same."""
+        if time_unix_usec <= 0:
+            return
+        rebooted = self._last_boot_ms is not None and time_boot_ms < self._last_boot_ms
+        self._last_boot_ms = int(time_boot_ms)
+        if self._utc_minus_boot_us is None or rebooted:
             self._utc_minus_boot_us = int(time_unix_usec) - int(time_boot_ms) * 1000
 
     def on_position(self, time_boot_s: float, ned_m: Array) -> None:

@@ -143,3 +143,16 @@ def test_a_report_older_than_what_was_fused_is_counted_late() -> None:
     assert tr.update(team_seconds(UTC0_US + 2_000_000)) == 1
     late = peer_report(2, UTC0_US + 1_200_000, 30.0, 1.0, (0.0, 30.0, -10.0))
     assert not tr.on_peer_report(late) and tr.exchange.late == 1
+
+
+def test_team_clock_runs_at_the_autopilot_rate_when_its_utc_does_not() -> None:
+    """PX4 SITL above real time: UTC (the host's wall clock) gains 0.25 s per boot second.
+    The team clock must not step back at each SYSTEM_TIME, and a reboot re-latches it."""
+    tr = _tracker(1)
+    stamps = []
+    for k in range(10):
+        tr.on_system_time(UTC0_US + k * 250_000, k * 1000)
+        stamps.append(tr.now_s(k + 0.9))
+    assert all(b - a == pytest.approx(1.0) for a, b in zip(stamps, stamps[1:], strict=False))
+    tr.on_system_time(UTC0_US + 20_000_000, 500)  # rebooted: boot time went back
+    assert tr.now_s(0.5) == team_seconds(UTC0_US + 20_000_000)
