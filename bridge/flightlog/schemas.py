@@ -258,9 +258,52 @@ TARGET_STATE = TopicSchema.from_dict(
                 "radius_m": _NUM,
                 "lat_deg": _NUM_OR_NULL,
                 "lon_deg": _NUM_OR_NULL,
+                "vn_m_s": _NUM,
+                "ve_m_s": _NUM,
             },
         ),
-        "description": "Target estimate in the mission frame and the sweet-spot radius b2",
+        "description": "The target's ground truth (where it really is, in simulation) in "
+        "the mission frame, its velocity, and the sweet-spot radius b2",
+    }
+)
+
+RANGE = TopicSchema.from_dict(
+    {
+        **_obj(
+            "nf.Range",
+            {
+                "sysid": _INT,
+                "t_s": _NUM,
+                "range_m": _NUM,
+                "variance_m2": _NUM,
+                "north_m": _NUM,
+                "east_m": _NUM,
+                "down_m": _NUM,
+            },
+        ),
+        "description": "One slant-range measurement of the target by vehicle sysid: the "
+        "range, the variance the sensor reports, and where the vehicle was (mission-frame "
+        "NED) when it measured",
+    }
+)
+
+TARGET_ESTIMATE = TopicSchema.from_dict(
+    {
+        **_obj(
+            "nf.TargetEstimate",
+            {
+                "sysid": _INT,
+                "t_s": _NUM,
+                "north_m": _NUM,
+                "east_m": _NUM,
+                "vn_m_s": _NUM,
+                "ve_m_s": _NUM,
+                "cov_ne_m2": _vec(4),
+            },
+        ),
+        "description": "A bridge's estimate of the target at t_s in the mission frame: "
+        "position, velocity (0 for a fixed-target filter) and the 2x2 (north, east) "
+        "position covariance, row-major [nn, ne, en, ee]",
     }
 )
 
@@ -336,6 +379,8 @@ ALL = (
     LOG,
     VEHICLE_STATE,
     TARGET_STATE,
+    RANGE,
+    TARGET_ESTIMATE,
     SETPOINT,
     GUIDANCE,
     MAVLINK,

@@ -8,7 +8,10 @@ API (stable; what ``nf-bridge --log`` and the harness call)::
         log.vehicle_state(sysid, t_s, north_m=..., east_m=..., down_m=...,
                           vn_m_s=..., ve_m_s=..., vd_m_s=...,
                           lat_deg=..., lon_deg=..., alt_m=..., mode="OFFBOARD", armed=True)
-        log.target(t_s, north_m, east_m, radius_m)          # + lat_deg=, lon_deg= optional
+        log.target(t_s, north_m, east_m, radius_m)          # + lat_deg=, lon_deg=, vn_m_s=, ve_m_s=
+        log.range(t_s, sysid, range_m=..., variance_m2=..., north_m=..., east_m=..., down_m=...)
+        log.target_estimate(t_s, sysid, north_m=..., east_m=..., vn_m_s=..., ve_m_s=...,
+                            cov_ne_m2=P_ne)                 # P_ne: 2x2 or 4 numbers row-major
         log.setpoint(sysid, t_s, vn_m_s=..., ve_m_s=..., vd_m_s=..., type_mask=3527)
         log.guidance(sysid, t_s, own_ne_m=q, neighbours_ne_m=nbrs, target_ne_m=x,
                      step=nf_step_result, neighbour_ids=[2, 3])
@@ -31,7 +34,13 @@ Topics written (schemas in :mod:`bridge.flightlog.schemas`):
     /vehicle/<sysid>/setpoint  nf.VelocitySetpoint
     /vehicle/<sysid>/guidance  nf.GuidanceStep        (inputs and outputs of nf_step)
     /vehicle/<sysid>/mavlink   nf.MavlinkFrame        (raw bytes, base64, direction in/out)
-    /target/state              nf.TargetState         (contract: north_m, east_m)
+    /vehicle/<sysid>/range     nf.Range               (contract: range_m, variance_m2,
+                                                       north_m, east_m, down_m)
+    /vehicle/<sysid>/target_estimate      nf.TargetEstimate  (contract: north_m, east_m,
+                                                       vn_m_s, ve_m_s, cov_ne_m2)
+    /vehicle/<sysid>/target_estimate/fix  foxglove.LocationFix (with its covariance ellipse)
+    /target/state              nf.TargetState         (contract: north_m, east_m, vn_m_s,
+                                                       ve_m_s: the ground truth)
     /target/fix                foxglove.LocationFix   (when lat/lon are given)
     /target/scene              foxglove.SceneUpdate   (target sphere + sweet-spot circle)
     /events                    foxglove.Log
@@ -55,16 +64,19 @@ import base64
 import json
 import logging
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Protocol
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from bridge.flightlog import schemas as sch
 from bridge.flightlog.errors import FlightLogError, TopicTypeError
 from bridge.flightlog.metadata import LOG_FORMAT, MISSION, encode_mission
+from bridge.frames import MissionFrame
 
 log = logging.getLogger(__name__)
 
@@ -74,12 +86,42 @@ TARGET_FIX_TOPIC = "/target/fix"
 TARGET_SCENE_TOPIC = "/target/scene"
 SCENE_FRAME = "mission_enu"
 _CIRCLE_POINTS = 72
+# A moving target is redrawn in the scene when it has moved this far (or once a period):
+# a 72-point circle on every target() call of a 10 Hz truth would dominate the file.
+_SCENE_MOVE_M = 1.0
 _CLAMP_WARN_NS = 50_000_000
 
 
 def vehicle_topic(sysid: int, kind: str) -> str:
-    """``/vehicle/<sysid>/<kind>``; kind in state, fix, setpoint, guidance, mavlink."""
+    """``/vehicle/<sysid>/<kind>``; kind in state, fix, pose, setpoint, guidance, mavlink,
+    range, target_estimate, target_estimate/fix."""
     return f"/vehicle/{int(sysid)}/{kind}"
+
+
+def _sysid(sysid: Any) -> int:
+    # operator.index refuses a float, so a call with time and sysid swapped fails here
+    # instead of writing to /vehicle/0/...
+    try:
+        return operator.index(sysid)
+    except TypeError:
+        raise FlightLogError(f"sysid {sysid!r}: must be an integer system id") from None
+
+
+def _cov_ne(cov_ne_m2: Any) -> list[float]:
+    a = np.asarray(cov_ne_m2, dtype=np.float64)
+    if a.shape not in ((2, 2), (4,)):
+        raise FlightLogError(
+            f"cov_ne_m2: expected the 2x2 (north, east) covariance as 2x2 or 4 numbers "
+            f"row-major, got shape {a.shape}"
+        )
+    return [float(v) for v in a.reshape(4)]
+
+
+def enu_covariance(cov_ne_m2: Sequence[float]) -> list[float]:
+    """foxglove.LocationFix ``position_covariance`` (3x3, East-North-Up, row-major) of a
+    (north, east) covariance [nn, ne, en, ee]; nothing in Up (a ground target)."""
+    nn, ne, en, ee = (float(v) for v in cov_ne_m2)
+    return [ee, en, 0.0, ne, nn, 0.0, 0.0, 0.0, 0.0]
 
 
 class GuidanceOutput(Protocol):
@@ -207,6 +249,7 @@ class FlightLogWriter:
         self.dropped_after_close = 0
 
         meta = dict(mission)
+        self.frame = _mission_frame(meta)
         meta.setdefault("start_unix_ns", self.start_unix_ns)
         meta.setdefault("log_format", LOG_FORMAT)
         self._writer.start(profile="", library=f"{LOG_FORMAT} (mcap-python)")
@@ -366,8 +409,19 @@ class FlightLogWriter:
             )
 
     def _fix(
-        self, topic: str, frame: str, sim_time_s: float, lat: float, lon: float, alt: float | None
+        self,
+        topic: str,
+        frame: str,
+        sim_time_s: float,
+        lat: float,
+        lon: float,
+        alt: float | None,
+        covariance_enu: Sequence[float] | None = None,
     ) -> None:
+        cov = [float(v) for v in covariance_enu] if covariance_enu is not None else []
+        known = bool(cov) and all(math.isfinite(v) for v in cov)
+        if not known:  # a fix without (or with an unusable) covariance says UNKNOWN
+            cov = [0.0] * 9
         self.write(
             topic,
             sch.LOCATION_FIX,
@@ -378,8 +432,8 @@ class FlightLogWriter:
                 "latitude": lat,
                 "longitude": lon,
                 "altitude": 0.0 if alt is None else alt,
-                "position_covariance": [0.0] * 9,
-                "position_covariance_type": 0,
+                "position_covariance": cov,
+                "position_covariance_type": FIX_COVARIANCE_KNOWN if known else 0,
             },
         )
 
@@ -392,9 +446,14 @@ class FlightLogWriter:
         *,
         lat_deg: float | None = None,
         lon_deg: float | None = None,
+        vn_m_s: float = 0.0,
+        ve_m_s: float = 0.0,
     ) -> None:
-        """``/target/state``; ``/target/scene`` (target + sweet-spot circle) when it moved or
-        once per ``scene_period_s``; ``/target/fix`` with lat/lon."""
+        """``/target/state``: the ground truth (in simulation, where the target really is),
+        its velocity (0 for a fixed target) and b2; whoever knows the truth writes it, over
+        time for a moving target. ``/target/scene`` (target + sweet-spot circle) when it
+        moved 1 m since last drawn, b2 changed, or once per ``scene_period_s``;
+        ``/target/fix`` with lat/lon, at the scene's times."""
         lat, lon = _opt(lat_deg), _opt(lon_deg)
         self.write(
             TARGET_STATE_TOPIC,
@@ -407,16 +466,109 @@ class FlightLogWriter:
                 "radius_m": _f(radius_m),
                 "lat_deg": lat,
                 "lon_deg": lon,
+                "vn_m_s": _f(vn_m_s),
+                "ve_m_s": _f(ve_m_s),
             },
         )
         key = (_f(north_m), _f(east_m), _f(radius_m))
         t_ns = self.log_time_ns(sim_time_s)
-        if key != self._last_scene or t_ns - self._last_scene_ns >= self._scene_period_ns:
+        last = self._last_scene
+        if (
+            last is None
+            or key[2] != last[2]
+            or math.hypot(key[0] - last[0], key[1] - last[1]) >= _SCENE_MOVE_M
+            or t_ns - self._last_scene_ns >= self._scene_period_ns
+        ):
             self._last_scene = key
             self._last_scene_ns = t_ns
             self.write(TARGET_SCENE_TOPIC, sch.SCENE_UPDATE, sim_time_s, target_scene(t_ns, *key))
             if lat is not None and lon is not None:
                 self._fix(TARGET_FIX_TOPIC, "target", sim_time_s, lat, lon, None)
+
+    def range(
+        self,
+        sim_time_s: float,
+        sysid: int,
+        *,
+        range_m: float,
+        variance_m2: float,
+        north_m: float,
+        east_m: float,
+        down_m: float,
+    ) -> None:
+        """``/vehicle/<sysid>/range``: one slant range to the target measured by vehicle
+        ``sysid`` at ``sim_time_s``, the variance the sensor reported (m^2), and where the
+        vehicle was then (mission-frame NED, m). Log a measurement once, on the topic of
+        the vehicle that took it (analysis counts a repeated one once)."""
+        sid = _sysid(sysid)
+        self.write(
+            vehicle_topic(sid, "range"),
+            sch.RANGE,
+            sim_time_s,
+            {
+                "sysid": sid,
+                "t_s": _f(sim_time_s),
+                "range_m": _f(range_m),
+                "variance_m2": _f(variance_m2),
+                "north_m": _f(north_m),
+                "east_m": _f(east_m),
+                "down_m": _f(down_m),
+            },
+        )
+
+    def target_estimate(
+        self,
+        sim_time_s: float,
+        sysid: int,
+        *,
+        north_m: float,
+        east_m: float,
+        vn_m_s: float,
+        ve_m_s: float,
+        cov_ne_m2: Any,
+        lat_deg: float | None = None,
+        lon_deg: float | None = None,
+    ) -> None:
+        """``/vehicle/<sysid>/target_estimate``: bridge ``sysid``'s estimate of the target
+        at ``sim_time_s`` (mission frame; velocity 0 from a fixed-target filter) and its
+        (north, east) position covariance ``cov_ne_m2`` (2x2, or 4 numbers row-major, m^2).
+
+        Also ``/vehicle/<sysid>/target_estimate/fix``, a foxglove.LocationFix whose
+        ``position_covariance`` is the same covariance in East-North-Up
+        (:func:`enu_covariance`, type KNOWN) so Foxglove's Map panel draws the ellipse;
+        lat/lon are ``lat_deg``/``lon_deg`` if given, else converted with the mission
+        frame (the mission record's ``origin_lat_deg``/``origin_lon_deg``/
+        ``origin_alt_m``); with neither, no fix is written.
+        """
+        sid = _sysid(sysid)
+        cov = _cov_ne(cov_ne_m2)
+        self.write(
+            vehicle_topic(sid, "target_estimate"),
+            sch.TARGET_ESTIMATE,
+            sim_time_s,
+            {
+                "sysid": sid,
+                "t_s": _f(sim_time_s),
+                "north_m": _f(north_m),
+                "east_m": _f(east_m),
+                "vn_m_s": _f(vn_m_s),
+                "ve_m_s": _f(ve_m_s),
+                "cov_ne_m2": cov,
+            },
+        )
+        lat, lon, alt = _opt(lat_deg), _opt(lon_deg), None
+        if (lat is None or lon is None) and self.frame is not None:
+            lat, lon, alt = self.frame.to_geodetic(_f(north_m), _f(east_m))
+        if lat is not None and lon is not None:
+            self._fix(
+                vehicle_topic(sid, "target_estimate/fix"),
+                f"target_estimate_{sid}",
+                sim_time_s,
+                lat,
+                lon,
+                alt,
+                enu_covariance(cov),
+            )
 
     def setpoint(
         self,
@@ -558,6 +710,21 @@ class FlightLogWriter:
             if self._owns_stream:
                 self._stream.close()
             self.closed = True
+
+
+FIX_COVARIANCE_KNOWN = 3  # foxglove.PositionCovarianceType KNOWN: the full matrix is given
+
+
+def _mission_frame(mission: Mapping[str, Any]) -> MissionFrame | None:
+    """The mission frame from the record's origin keys, if it has them."""
+    try:
+        lat, lon = float(mission["origin_lat_deg"]), float(mission["origin_lon_deg"])
+        alt = float(mission.get("origin_alt_m", 0.0))
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not all(math.isfinite(v) for v in (lat, lon, alt)):
+        return None
+    return MissionFrame(lat, lon, alt)
 
 
 def enu_pose(

@@ -53,7 +53,21 @@ def _flight(buf: io.BytesIO) -> None:
                     neighbour_ids=[3 - sysid],
                 )
                 log.mavlink(sysid, t, "in", bytes([0xFE, 9, k % 256, sysid, 1, 0]) + b"\0" * 11)
-            log.target(t, 3.0, 4.0, 50.0, lat_deg=47.0, lon_deg=8.0)
+                log.range(
+                    t, sysid, range_m=50.0, variance_m2=1.0, north_m=k, east_m=-k, down_m=-20.0
+                )
+                log.target_estimate(
+                    t,
+                    sysid,
+                    north_m=3.0,
+                    east_m=4.0,
+                    vn_m_s=0.0,
+                    ve_m_s=0.0,
+                    cov_ne_m2=[[2.0, 0.5], [0.5, 1.0]],
+                    lat_deg=47.0,
+                    lon_deg=8.0,
+                )
+            log.target(t, 3.0, 4.0, 50.0, lat_deg=47.0, lon_deg=8.0, vn_m_s=0.1)
         log.event(1.0, "warning", 1, "failsafe")
         log.event(2.0, "info", None, "peer 2 joined")
 
