@@ -8,6 +8,13 @@ Resampling: each vehicle's (north_m, east_m) is linearly interpolated onto one t
 t_k = t0 + k dt over the window where every vehicle has data (latest first sample to
 earliest last sample; no extrapolation). dt defaults to the median state interval over
 all vehicles. Time is seconds since mission start (``start_unix_ns`` of the log).
+
+The target is the ground truth of ``/target/state``: for a fixed one its last sample; for
+a moving one (a logged truth velocity is non-zero) the truth at each t_k
+(``estimates.TruthTrack.at``), so the criteria and ``success`` are judged about where the
+target was, the final ones about where it ended, and T_lb and the path ratio's slots about
+where it was at t_0. A log with ``/vehicle/<sysid>/target_estimate`` topics adds the
+estimation metrics of :mod:`bridge.flightlog.estimates`.
 """
 
 from __future__ import annotations
@@ -15,7 +22,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -23,10 +30,16 @@ from numpy.typing import NDArray
 
 from bridge.errors import ConfigError
 from bridge.flightlog.errors import LogFormatError
+from bridge.flightlog.estimates import TrackingAnalysis, analyze_tracking, truth_track
 from bridge.flightlog.metadata import REQUIRED_MISSION_KEYS
 from bridge.flightlog.reader import FlightLog, LogMessage, bad_message
 from bridge.guidance import MissionConfig
-from bridge.guidance.metrics import metric_series, trajectory_metrics
+from bridge.guidance.metrics import (
+    metric_series,
+    summarize,
+    time_lower_bound_s,
+    trajectory_metrics,
+)
 from bridge.guidance.smoothness import criteria_series, smoothness
 
 Array = NDArray[np.float64]
@@ -190,6 +203,8 @@ class FlightAnalysis:
     vel_ne_m_s: Array  # (T, N, 2) reported horizontal velocity
     metrics: dict[str, Any]  # RunMetrics.as_dict() and Smoothness.as_dict(): the sweep's
     series: dict[str, Array]  # eta_d, radial_error, min_distance_m, ... each (T,)
+    tracking: TrackingAnalysis | None = None  # when the log has target estimates
+    truth_ne_m: Array | None = None  # (T, 2) the moving truth at t_s; None: fixed target
 
 
 def analyze_messages(
@@ -206,19 +221,44 @@ def analyze_messages(
     t = common_time_base(tracks, dt_s)
     q, vel = resample(tracks, t)
     speed = np.hypot(vel[..., 0], vel[..., 1])
-    tgt = target_ne_m(messages, start_unix_ns, mission)
-    run = trajectory_metrics(t, q, tgt, cfg)
-    series = {k: np.asarray(v, dtype=np.float64) for k, v in metric_series(q, tgt, cfg).items()}
+    truth = truth_track(messages, start_unix_ns)
+    truth_t: Array | None = None
+    if truth is not None and truth.moving:
+        truth_t = truth.at(t)
+        tgt, tgt_start = truth_t[-1], truth_t[0]
+        series = {
+            k: np.asarray(v, dtype=np.float64) for k, v in metric_series(q, truth_t, cfg).items()
+        }
+        run = summarize(
+            t,
+            series["eta_d"],
+            series["radial_error"],
+            series["min_distance_m"],
+            q[0],
+            q[-1],
+            tgt,
+            cfg,
+        )
+        run = replace(run, t_lb_s=time_lower_bound_s(q[0], tgt_start, cfg))
+    else:
+        tgt = tgt_start = target_ne_m(messages, start_unix_ns, mission)
+        run = trajectory_metrics(t, q, tgt, cfg)
+        series = {k: np.asarray(v, dtype=np.float64) for k, v in metric_series(q, tgt, cfg).items()}
     ok = criteria_series(series["eta_d"], series["radial_error"], series["spacing_error_deg"])
     t_guided = guidance_start_s(messages, start_unix_ns)
     metrics = {
         **run.as_dict(),
-        **smoothness(t, q, vel, ok, run.t_conv_s, tgt, cfg).as_dict(),
+        **smoothness(t, q, vel, ok, run.t_conv_s, tgt_start, cfg).as_dict(),
         # T_conv counts from mission start (take-off included); from the first step of
         # the law it is t_conv_s - guidance_start_s.
         "guidance_start_s": t_guided,
     }
-    return FlightAnalysis(t, list(tracks), q, speed, tgt, cfg, vel, metrics, series)
+    tracking = analyze_tracking(messages, mission, start_unix_ns, cfg, truth)
+    if tracking is not None:
+        metrics.update(tracking.metrics)
+    return FlightAnalysis(
+        t, list(tracks), q, speed, tgt, cfg, vel, metrics, series, tracking, truth_t
+    )
 
 
 def analyze_log(

@@ -76,7 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="mission metrics from the logged positions (same code as the sweep)",
         description="Resample /vehicle/<sysid>/state onto one time base and compute eta_d, "
         "info_ratio, radial_error, spacing_error_deg, min_distance_m, collisions, t_conv_s, "
-        "t_lb_s, success (guidance.md Section 5) with the config in the mission metadata.",
+        "t_lb_s, success (guidance.md Section 5) with the config in the mission metadata; "
+        "with target estimates in the log also target_error_m, target_error_max_m, nees, "
+        "estimate_spread_m and pcrlb_m (success about the true target).",
     )
     _file(s)
     s.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
