@@ -247,10 +247,11 @@ def moving_target_bound(
     bound: Bound = bound_from_prior(prior)
     times, starts = np.unique(ranges.t_s, return_index=True)
     ends = [*starts[1:], ranges.t_s.size]
+    x_true = truth.at(times)
     t_out, out = [], []
-    for t, i, j in zip(times, starts, ends, strict=True):
+    for t, i, j, x in zip(times, starts, ends, x_true, strict=True):
         bound = bound_predict(bound, float(t), model)
-        bound = bound_update(bound, ranges.vehicle_ned_m[i:j], truth.at(float(t)), cfg)
+        bound = bound_update(bound, ranges.vehicle_ned_m[i:j], x, cfg)
         t_out.append(float(t))
         out.append(float(bound.position_bound_m()))
     if t_end_s is not None and t_end_s > bound.t_s:
