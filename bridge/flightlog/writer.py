@@ -196,6 +196,8 @@ class FlightLogWriter:
     ``path``: file path (created/truncated) or a binary stream (left open on close).
     ``mission``: scenario dict stored as the ``mission`` metadata record.
     ``start_unix_ns``: mission start; log_time = start_unix_ns + sim_time_s * 1e9.
+    ``frame``: the mission frame of the record's ``origin_lat_deg``/``origin_lon_deg``/
+    ``origin_alt_m`` (None without them); it places target estimates on the map.
     """
 
     def __init__(
