@@ -302,6 +302,8 @@ def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> Br
         kw["altitude_m"] = me["altitude_m"]
     if "log" in me:
         kw["log_path"] = Path(me["log"])
+    if "range_source" in me:
+        kw["range_source"] = me["range_source"]
     if "peer_listen" in me:
         kw["peer_listen"] = parse_host_port(
             f"vehicles[{vehicle_index}].peer_listen", me["peer_listen"]

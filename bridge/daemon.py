@@ -37,6 +37,7 @@ from bridge.clock import MonotonicRateClock
 from bridge.config import BridgeConfig
 from bridge.drift import DriftEstimator
 from bridge.errors import BridgeError, ConfigError
+from bridge.estimation.team_filter import FilterSpec
 from bridge.frames import MissionFrame, yaw_towards_rad
 from bridge.guidance import NFStep, nf_step
 from bridge.guidance.shaping import CommandShaper
@@ -690,6 +691,7 @@ class Daemon:
             m.update(
                 estimate=True,
                 target_prior_sigma_m=self.cfg.target_prior_sigma_m,
+                target_velocity_prior_sigma_m_s=FilterSpec.velocity_prior_sigma_m_s,
                 target_model=self.cfg.target_model,
                 range_lag_s=self.cfg.range_lag_s,
             )

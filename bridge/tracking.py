@@ -20,6 +20,7 @@ a measurement is stamped on the team clock and carries where the vehicle was:
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -123,7 +124,7 @@ class OnboardTracker:
             return None
         if time_boot_s >= p[-1][0]:
             return p[-1][1] if time_boot_s - p[-1][0] <= POSITION_GAP_S else None
-        for (t0, q0), (t1, q1) in zip(p, list(p)[1:], strict=False):
+        for (t0, q0), (t1, q1) in itertools.pairwise(p):
             if t0 <= time_boot_s <= t1:
                 w = 0.0 if t1 == t0 else (time_boot_s - t0) / (t1 - t0)
                 return np.asarray(q0 + w * (q1 - q0))

@@ -105,8 +105,9 @@ class TrackingShell:
         if self._flog is not None and self.sysid is not None:
             n, e, d = report.vehicle_ned_m
             self._flog.range(
-                reading.time_boot_s, self.sysid, report.range_m, report.variance_m2, n, e, d
-            )
+                reading.time_boot_s, self.sysid, range_m=report.range_m,
+                variance_m2=report.variance_m2, north_m=n, east_m=e, down_m=d,
+            )  # fmt: skip
         self._wake()
 
     def on_peer_message(self, msg: Any) -> None:
@@ -132,9 +133,10 @@ class TrackingShell:
             # Logged at the filter's own time (now - lag), on the autopilot's clock.
             at = time_boot_s - (now - est.t_s)
             self._flog.target_estimate(
-                at, self.sysid, float(est.position_ne_m[0]), float(est.position_ne_m[1]),
-                float(est.velocity_ne_m_s[0]), float(est.velocity_ne_m_s[1]),
-                [float(x) for x in est.cov_ne_m2.reshape(4)],
+                at, self.sysid, north_m=float(est.position_ne_m[0]),
+                east_m=float(est.position_ne_m[1]), vn_m_s=float(est.velocity_ne_m_s[0]),
+                ve_m_s=float(est.velocity_ne_m_s[1]),
+                cov_ne_m2=[float(x) for x in est.cov_ne_m2.reshape(4)],
             )  # fmt: skip
         self.last = tr.estimate(now)
         return self.last

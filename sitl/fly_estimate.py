@@ -56,8 +56,10 @@ class FlyEstimate:
 
     @property
     def target_model(self) -> str:
-        """The bridges' filter: fixed, or turning (a constant velocity is a zero turn)."""
-        return "ct" if self.motion.moving else "static"
+        """The bridges' filter: fixed, constant velocity, or turning."""
+        if not self.motion.moving:
+            return "static"
+        return "cv" if self.turn_rate_deg_s == 0.0 else "ct"
 
 
 def prior_mean(frame: MissionFrame, truth_ne_m: Array, sigma_m: float, seed: int) -> Array:

@@ -4,6 +4,7 @@ Bridges are fed through real MAVLink bytes (encode, parse, decode), as the daemo
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -153,6 +154,6 @@ def test_team_clock_runs_at_the_autopilot_rate_when_its_utc_does_not() -> None:
     for k in range(10):
         tr.on_system_time(UTC0_US + k * 250_000, k * 1000)
         stamps.append(tr.now_s(k + 0.9))
-    assert all(b - a == pytest.approx(1.0) for a, b in zip(stamps, stamps[1:], strict=False))
+    assert all(b - a == pytest.approx(1.0) for a, b in itertools.pairwise(stamps))
     tr.on_system_time(UTC0_US + 20_000_000, 500)  # rebooted: boot time went back
     assert tr.now_s(0.5) == team_seconds(UTC0_US + 20_000_000)
