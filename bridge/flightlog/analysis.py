@@ -11,8 +11,9 @@ all vehicles. Time is seconds since mission start (``start_unix_ns`` of the log)
 
 The target is the ground truth of ``/target/state``: for a fixed one its last sample; for
 a moving one (a logged truth velocity is non-zero) the truth at each t_k
-(``estimates.TruthTrack.at``), so the criteria and ``success`` are judged about where the
-target was, the final ones about where it ended, and T_lb and the path ratio's slots about
+(``estimates.TruthTrack.at``), up to the first vehicle's last guidance step (its end
+action does not follow the target), so the criteria and ``success`` are judged about where
+the target was, the final ones about where it ended, and T_lb and the path ratio's slots about
 where it was at t_0. A log with ``/vehicle/<sysid>/target_estimate`` topics adds the
 estimation metrics of :mod:`bridge.flightlog.estimates`.
 """
@@ -58,6 +59,18 @@ def guidance_start_s(messages: Iterable[LogMessage], start_unix_ns: int) -> floa
             sysid = int(match.group(1))
             first[sysid] = min(first.get(sysid, m.log_time_ns), m.log_time_ns)
     return (max(first.values()) - start_unix_ns) / 1e9 if first else None
+
+
+def guidance_end_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
+    """When the first vehicle took its last guidance step (s since mission start): the
+    end of the time the whole team flew the law (then come the end actions)."""
+    last: dict[int, int] = {}
+    for m in messages:
+        match = GUIDANCE_TOPIC_RE.match(m.topic)
+        if match is not None:
+            sysid = int(match.group(1))
+            last[sysid] = max(last.get(sysid, m.log_time_ns), m.log_time_ns)
+    return (min(last.values()) - start_unix_ns) / 1e9 if last else None
 
 
 @dataclass(frozen=True)
@@ -224,6 +237,13 @@ def analyze_messages(
     truth = truth_track(messages, start_unix_ns)
     truth_t: Array | None = None
     if truth is not None and truth.moving:
+        # Judged until the team stopped flying the law: a moving target drives on while
+        # the end actions hold the vehicles, which a fixed one's criteria do not see.
+        end = guidance_end_s(messages, start_unix_ns)
+        if end is not None and np.count_nonzero(t <= end) >= 2:
+            t = t[t <= end]
+            q, vel = q[: t.size], vel[: t.size]
+            speed = speed[: t.size]
         truth_t = truth.at(t)
         tgt, tgt_start = truth_t[-1], truth_t[0]
         series = {

@@ -18,7 +18,8 @@ from bridge.mavlink.autopilots import AUTOPILOTS
 from sitl.firmware import ENV_VARS
 
 # Three vehicles, homes 10 m apart eastwards from the default home; the target 40 m
-# north of the middle one. Small, so that a flight is over in well under a minute.
+# north of the middle one, found from ranges (--estimate). Small, so that a flight is
+# over in about a minute.
 SCENARIO = """\
 name = "realsitl"
 [mission]
@@ -50,14 +51,15 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     out = tmp_path / "flight.mcap"
     p = nf_sitl(
         "fly", "--scenario", str(scenario), "--sim", sim, "--speed", f"{SPEED[sim]:g}",
-        "--duration", "90", "--json", "--out", str(out), timeout=240,
+        "--estimate", "--duration", "150", "--json", "--out", str(out), timeout=240,
     )  # fmt: skip
     assert p.returncode in (0, 1), p.stderr[-3000:]
     summary = json.loads(p.stdout)
     # What a failure must show, since a CI log is all one gets: the outcome's fields and
     # the harness's status lines (the flight's progress every 5 s of wall time).
     keys = ("reason", "achieved_speed", "kept_up", "guidance_start_s", "sim_time_s",
-            "wall_time_s", "eta_d", "radial_error", "spacing_error_deg", "t_conv_s")  # fmt: skip
+            "wall_time_s", "eta_d", "radial_error", "spacing_error_deg", "t_conv_s",
+            "target_error_m", "nees", "pcrlb_m", "estimate_spread_m")  # fmt: skip
     why = f"{ {k: summary.get(k) for k in keys} }\n" + "\n".join(p.stderr.splitlines()[-30:])
     assert summary["sim"] == sim and summary["n"] == 3
     # The team flew the mission on the firmware: airborne, spread on the circle, no
@@ -65,6 +67,10 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     # is measured in docs/sitl.md; PX4's teams hunt, which the smoothness issue tackles.)
     assert summary["collisions"] == 0 and summary["min_distance_m"] >= 5.0, why
     assert summary["eta_d"] >= 0.99 and summary["radial_error"] <= 0.03, why
+    # About the truth: the bridges flew on their estimate from the harness's simulated
+    # ranges (sitl.fly_estimate.RangeSimulator, fed the firmware's positions), given a
+    # prior 30 m wide. NEES < 13.8: chi-square(2) at 99.9 %.
+    assert summary["target_error_m"] < 1.0 and summary["nees"] < 13.8, why
     assert 0.3 * SPEED[sim] < summary["achieved_speed"] <= 1.05 * SPEED[sim], why
     # Every process was stopped: nothing mentions the run's folder any more.
     assert no_process_mentions(str(tmp_path))
