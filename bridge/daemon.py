@@ -751,6 +751,7 @@ class Daemon:
                 await asyncio.gather(tick, peer, stopper, *self._tasks, return_exceptions=True)
         finally:
             if self.tracking is not None:
+                self.event("info", self.tracking.summary())
                 await self.tracking.close()
             await self.exchange.close()
             await self.link.close()

@@ -79,7 +79,7 @@ class OnboardTracker:
     ) -> None:
         self.sysid, self.spec, self.cfg = sysid, spec, cfg
         self.prior_mean = np.asarray(prior_mean_ne_m, dtype=np.float64).reshape(2)
-        self.exchange = RangeExchange(lag_s)
+        self.exchange = RangeExchange(lag_s, late_now=spec.model.dim == 2)
         self.filter: TargetFilter | None = None
         self._utc_minus_boot_us: int | None = None
         self._last_boot_ms: int | None = None

@@ -118,6 +118,20 @@ class TrackingShell:
         if self.tracker.on_peer_report(report):
             self.ranges_peer += 1
 
+    def summary(self) -> str:
+        """What the tracking took in and dropped, for the event log at the end."""
+        tr = self.tracker
+        if tr is None:
+            return "tracking: never started (no own position with a known system id)"
+        x = tr.exchange
+        fused = 0 if tr.filter is None else tr.filter.fused
+        return (
+            f"tracking: {self.ranges_own} own and {self.ranges_peer} peer ranges, "
+            f"{fused} fused ({x.late_fused} late, fused on arrival); dropped {x.late} late, "
+            f"{x.duplicates} duplicate, "
+            f"{tr.no_clock} without the team clock, {tr.no_position} without a position"
+        )
+
     # -- output -----------------------------------------------------------------------------
     def target(self, time_boot_s: float) -> Estimate | None:
         """Fuse what is due and return the estimate carried to now (None: the prior)."""

@@ -39,21 +39,36 @@ class RangeReport:
 class RangeExchange:
     """Buffer reports for ``lag_s`` seconds and release them in a canonical order."""
 
-    def __init__(self, lag_s: float) -> None:
+    def __init__(self, lag_s: float, late_now: bool = False) -> None:
         if not math.isfinite(lag_s) or lag_s < 0:
             raise ConfigError("lag_s", lag_s, "must be >= 0 seconds")
         self.lag_s = lag_s
+        # A fixed target does not care when a range was taken: a late report can still be
+        # fused, at the next release's time, rather than lost (``late_now``).
+        self.late_now = late_now
         self.released_until_s = -math.inf
         self.late = 0
+        self.late_fused = 0
         self.duplicates = 0
         self._pending: dict[tuple[float, int], RangeReport] = {}
+        self._late: dict[tuple[float, int], RangeReport] = {}
+        self._late_seen: set[tuple[float, int]] = set()
 
     def add(self, report: RangeReport) -> bool:
-        """Queue a report; False if it came too late or is a duplicate."""
-        if report.t_s <= self.released_until_s:
-            self.late += 1
-            return False
+        """Queue a report; False if it came too late (and is dropped) or is a duplicate."""
         key = (report.t_s, report.sysid)
+        if report.t_s <= self.released_until_s:
+            if not self.late_now:
+                self.late += 1
+                return False
+            if key in self._late or key in self._late_seen:
+                self.duplicates += 1
+                return False
+            if len(self._late_seen) > 100_000:  # bounded; a duplicate that old is harmless
+                self._late_seen.clear()
+            self._late[key] = report
+            self.late_fused += 1
+            return True
         if key in self._pending:
             self.duplicates += 1
             return False
@@ -66,6 +81,16 @@ class RangeExchange:
         keys = sorted(k for k in self._pending if k[0] <= horizon)
         reports = [self._pending.pop(k) for k in keys]
         self.released_until_s = max(self.released_until_s, horizon)
+        if self._late:
+            # Late reports of a fixed target: fused now, after the on-time ones, in
+            # (time, sysid) order, at the release's time.
+            at = max(self.released_until_s, *(r.t_s for r in reports)) if reports else (
+                self.released_until_s
+            )  # fmt: skip
+            for k in sorted(self._late):
+                r = self._late.pop(k)
+                self._late_seen.add(k)
+                reports.append(RangeReport(r.sysid, at, r.vehicle_ned_m, r.range_m, r.variance_m2))
         return RangeSet(
             t_s=np.array([r.t_s for r in reports], dtype=np.float64),
             vehicle_ned_m=np.array([r.vehicle_ned_m for r in reports], dtype=np.float64).reshape(

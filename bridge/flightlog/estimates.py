@@ -16,8 +16,9 @@ estimate:
 - ``target_error_m``: mean over vehicles of |x_hat - x|; ``target_error_max_m`` the largest;
 - ``nees``: mean over vehicles of e^T P^-1 e, e = x - x_hat, P = cov_ne_m2
   (``bridge.estimation.ekf.nees``); None if a P is singular;
-- ``estimate_spread_m``: the largest distance between two vehicles' final estimates
-  (0 for one vehicle): how far apart the bridges' estimates are;
+- ``estimate_spread_m``: the largest distance between two vehicles' final estimates,
+  each carried with its estimated velocity to the earliest of their times (0 for one
+  vehicle): how far apart the bridges' estimates are;
 - ``pcrlb_m``: sqrt(trace) of the position block of the posterior CRLB at the end
   (``bridge.estimation.pcrlb``), conditional on the flown path, with every range logged:
 
@@ -364,6 +365,12 @@ def _bound_series(
 
 
 def _spread_m(estimates: Mapping[int, EstimateTrack]) -> float:
-    final = np.array([e.ne_m[-1] for e in estimates.values()])
+    # At one time: each final estimate carried with its own velocity to the earliest of
+    # their times (bridges log at their own instants; a moving target's estimates 0.1 s
+    # apart differ by its speed x 0.1 s, not by disagreement).
+    t_end = min(float(e.t_s[-1]) for e in estimates.values())
+    final = np.array(
+        [e.ne_m[-1] + e.vel_ne_m_s[-1] * (t_end - float(e.t_s[-1])) for e in estimates.values()]
+    )
     d = final[:, None, :] - final[None, :, :]
     return float(np.max(np.hypot(d[..., 0], d[..., 1])))

@@ -11,6 +11,7 @@ PCRLB over time.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -21,6 +22,25 @@ from bridge.flightlog.analysis import FlightAnalysis
 
 def _fmt(v: object) -> str:
     return "n/a" if not isinstance(v, (int, float)) or not np.isfinite(v) else f"{v:.3g}"
+
+
+def _draw_estimate(ax: Any, est: Any, ellipses: int = 5) -> None:
+    """One bridge's estimate on the map: its path from the prior and 2-sigma ellipses at
+    a few times, spaced evenly in log time, shrinking as the ranges come in."""
+    from matplotlib.patches import Ellipse
+
+    ne = est.ne_m
+    ax.plot(ne[:, 1], ne[:, 0], "k-", lw=0.7, alpha=0.6, label=f"estimate ({est.sysid})")
+    t = est.t_s - est.t_s[0] + 1.0
+    picks = np.unique(np.searchsorted(t, np.geomspace(1.0, t[-1], ellipses)).clip(0, t.size - 1))
+    for k in picks:
+        # The NE covariance drawn on east (x), north (y) axes.
+        c = est.cov_ne_m2[k][::-1, ::-1]
+        w, v = np.linalg.eigh(c)
+        angle = float(np.degrees(np.arctan2(v[1, 1], v[0, 1])))
+        width, height = 4.0 * np.sqrt(np.maximum(w[::-1], 0.0))
+        ax.add_patch(Ellipse((ne[k, 1], ne[k, 0]), width, height, angle=angle,
+                             fill=False, color="k", lw=0.8, alpha=0.7))  # fmt: skip
 
 
 def plot_analysis(a: FlightAnalysis, path: str | Path, title: str = "") -> Path:
@@ -51,10 +71,16 @@ def plot_analysis(a: FlightAnalysis, path: str | Path, title: str = "") -> Path:
         if trk is not None and sysid in trk.estimates:
             x_hat = trk.estimates[sysid].ne_m[-1]
             ax_xy.plot(x_hat[1], x_hat[0], "x", color=line.get_color(), ms=9, mew=2)
+    if trk is not None and trk.estimates:
+        _draw_estimate(ax_xy, next(iter(trk.estimates.values())))
     ax_xy.set_aspect("equal", adjustable="datalim")
     ax_xy.set_xlabel("east [m]")
     ax_xy.set_ylabel("north [m]")
-    ax_xy.set_title("trajectories (o start, ● end, x final estimate)")
+    ax_xy.set_title(
+        "trajectories (o start, ● end, x final estimate)"
+        if trk is None
+        else "trajectories; one bridge's estimate, 2-sigma ellipses"
+    )
     ax_xy.grid(True, alpha=0.3)
     ax_xy.legend(fontsize=8, loc="best")
 

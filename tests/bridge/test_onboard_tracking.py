@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from bridge.estimation.ekf import StaticTarget
+from bridge.estimation.ekf import ConstantVelocity, StaticTarget
 from bridge.estimation.ranging import slant_range_m
 from bridge.estimation.team_filter import FilterSpec
 from bridge.guidance.config import MissionConfig
@@ -136,14 +136,27 @@ def test_bridges_exchanging_reports_agree_bit_for_bit_and_find_the_target() -> N
     assert all(tr.exchange.late == 0 for tr in trackers)
 
 
-def test_a_report_older_than_what_was_fused_is_counted_late() -> None:
-    tr = _tracker(1, lag_s=0.5)
-    tr.on_system_time(UTC0_US, 0)
-    tr.on_position(1.0, np.array([30.0, 0.0, -10.0]))
-    assert tr.on_own_range(RangeReading(1.0, 31.0)) is not None
-    assert tr.update(team_seconds(UTC0_US + 2_000_000)) == 1
+def test_a_late_report_is_fused_for_a_fixed_target_and_dropped_for_a_moving_one() -> None:
+    """A fixed target does not care when a range was taken: a report that comes after its
+    time was released is fused at the next release (once, however often it is heard); a
+    moving target's filter cannot go back, so there it is dropped and counted."""
     late = peer_report(2, UTC0_US + 1_200_000, 30.0, 1.0, (0.0, 30.0, -10.0))
-    assert not tr.on_peer_report(late) and tr.exchange.late == 1
+    fused = []
+    for model in (StaticTarget(), ConstantVelocity(1e-4)):
+        spec = FilterSpec(prior_sigma_m=20.0, model=model)
+        tr = OnboardTracker(1, spec, CFG, np.array([8.0, -6.0]), 0.5)
+        tr.on_system_time(UTC0_US, 0)
+        tr.on_position(1.0, np.array([30.0, 0.0, -10.0]))
+        assert tr.on_own_range(RangeReading(1.0, 31.0)) is not None
+        assert tr.update(team_seconds(UTC0_US + 2_000_000)) == 1
+        accepted = tr.on_peer_report(late)
+        assert not tr.on_peer_report(late)  # heard twice: a duplicate, or late again
+        fused.append(tr.update(team_seconds(UTC0_US + 2_100_000)))
+        x = tr.exchange
+        assert (accepted, x.late_fused, x.late) == (
+            (True, 1, 0) if model.dim == 2 else (False, 0, 2)
+        )
+    assert fused == [1, 0]
 
 
 def test_team_clock_runs_at_the_autopilot_rate_when_its_utc_does_not() -> None:
