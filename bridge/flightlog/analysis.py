@@ -49,28 +49,30 @@ STATE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/state$")
 GUIDANCE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/guidance$")
 
 
-def guidance_start_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
-    """When the last vehicle took its first guidance step (s since mission start): from
-    then on the whole team flies the law. None if a log has no guidance records."""
-    first: dict[int, int] = {}
+def _guidance_steps(messages: Iterable[LogMessage]) -> dict[int, tuple[int, int]]:
+    """Per vehicle, the log times (ns) of its first and last guidance records."""
+    span: dict[int, tuple[int, int]] = {}
     for m in messages:
         match = GUIDANCE_TOPIC_RE.match(m.topic)
         if match is not None:
             sysid = int(match.group(1))
-            first[sysid] = min(first.get(sysid, m.log_time_ns), m.log_time_ns)
-    return (max(first.values()) - start_unix_ns) / 1e9 if first else None
+            lo, hi = span.get(sysid, (m.log_time_ns, m.log_time_ns))
+            span[sysid] = (min(lo, m.log_time_ns), max(hi, m.log_time_ns))
+    return span
+
+
+def guidance_start_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
+    """When the last vehicle took its first guidance step (s since mission start): from
+    then on the whole team flies the law. None if a log has no guidance records."""
+    span = _guidance_steps(messages)
+    return (max(lo for lo, _ in span.values()) - start_unix_ns) / 1e9 if span else None
 
 
 def guidance_end_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
     """When the first vehicle took its last guidance step (s since mission start): the
     end of the time the whole team flew the law (then come the end actions)."""
-    last: dict[int, int] = {}
-    for m in messages:
-        match = GUIDANCE_TOPIC_RE.match(m.topic)
-        if match is not None:
-            sysid = int(match.group(1))
-            last[sysid] = max(last.get(sysid, m.log_time_ns), m.log_time_ns)
-    return (min(last.values()) - start_unix_ns) / 1e9 if last else None
+    span = _guidance_steps(messages)
+    return (min(hi for _, hi in span.values()) - start_unix_ns) / 1e9 if span else None
 
 
 @dataclass(frozen=True)
