@@ -160,6 +160,7 @@ class Daemon:
         # The shaped law's acceleration and closing-speed limits (bridge/guidance/shaping.py).
         self.shaper = CommandShaper(cfg.mission) if cfg.mission.law == "shaped" else None
         self._shaped_at_s: float | None = None
+        self._step_at_s: float | None = None  # the instant of the setpoint being computed
         self._drift_at_s = -math.inf
         # Commanding.
         self.commanding = True  # False once taken over / link lost / ended
@@ -377,9 +378,13 @@ class Daemon:
             self._flog.mavlink(self.sysid, self.sim_time_s(), "out", data)
 
     def _send_setpoint(self, now: float, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
+        # One instant per step: a guidance setpoint carries the time it was shaped at (the
+        # clock estimate read again ms later is, at 10x, tens of ms further on).
+        t = self._step_at_s if self._step_at_s is not None else self.sim_time_s()
+        self._step_at_s = None
         if self.sysid is None:
             return
-        tb = int(self.sim_time_s() * 1000) & 0xFFFFFFFF
+        tb = int(t * 1000) & 0xFFFFFFFF
         msg = self.tx.mav.set_position_target_local_ned_encode(
             tb, self.sysid, 1, MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW,
             0, 0, 0, float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2]),
@@ -392,7 +397,7 @@ class Daemon:
         self.machine.on_setpoint_sent(now)
         if self._flog is not None:
             self._flog.setpoint(
-                self.sysid, self.sim_time_s(), vn_m_s=vel_ned_m_s[0], ve_m_s=vel_ned_m_s[1],
+                self.sysid, t, vn_m_s=vel_ned_m_s[0], ve_m_s=vel_ned_m_s[1],
                 vd_m_s=vel_ned_m_s[2], yaw_rad=yaw_rad, type_mask=TYPE_MASK_VELOCITY_YAW,
             )  # fmt: skip
 
@@ -481,7 +486,7 @@ class Daemon:
             # clock's offset to it is re-estimated as stamps arrive, by ms under load.
             t = self.sim_time_s()
             dt = 0.0 if self._shaped_at_s is None else t - self._shaped_at_s
-            self._shaped_at_s = t
+            self._shaped_at_s = self._step_at_s = t
             others = np.concatenate([np.reshape(nb, (-1, 2)), np.reshape(obstacles, (-1, 2))])
             valid = np.ones(others.shape[0], dtype=bool)
             vel_ne = self.shaper.step(vel_ne, self.own_ne_m, others, valid, dt)

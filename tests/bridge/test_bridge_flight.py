@@ -120,14 +120,16 @@ def test_guidance_setpoints_change_no_faster_than_the_acceleration_limit(
     guided = np.array(steps)
     assert guided.shape[0] > 20
     # Over every second or so of flight the command changed by at most 1.5 m/s per
-    # second. The shaper's dt and the log's stamps are both on the autopilot's clock; the
-    # allowance is for the moments between shaping and stamping (ms of wall time at 10x).
+    # second. A guidance setpoint is stamped with the instant it was shaped at, the one
+    # the shaper's dt counts from (stamped when sent, the clock estimate read ms later ran
+    # up to 0.08 m/s of slew past a 0.05 allowance in one loaded CI run); the allowance
+    # is for the log's rounding only.
     t = guided[:, 0]
     later = np.searchsorted(t, t + 1.0)
     has = later < t.size
     span = t[later[has]] - t[has]
     dv = np.linalg.norm(guided[later[has], 1:] - guided[has, 1:], axis=1)
-    assert np.all(dv <= 1.5 * span + 0.05), float(np.max(dv - 1.5 * span))
+    assert np.all(dv <= 1.5 * span + 1e-3), float(np.max(dv - 1.5 * span))
     assert float(np.max(np.linalg.norm(guided[:, 1:], axis=1))) > 3.0  # it did speed up
 
 
