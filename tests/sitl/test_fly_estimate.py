@@ -22,10 +22,10 @@ pytestmark = pytest.mark.slow
 NEES_999 = 13.8
 
 
-def _fly(tmp_path: Path, *extra: str) -> dict:  # type: ignore[type-arg]
+def _fly(tmp_path: Path, *extra: str, speed: float = 10.0) -> dict:  # type: ignore[type-arg]
     out = tmp_path / "flight.mcap"
     p = nf_sitl(
-        "fly", "--vehicles", "4", "--speed", "10", "--estimate", "--duration", "300",
+        "fly", "--vehicles", "4", "--speed", f"{speed:g}", "--estimate", "--duration", "300",
         "--json", "--out", str(out), *extra, timeout=200,
     )  # fmt: skip
     assert p.returncode in (0, 1), p.stderr[-3000:]
@@ -68,7 +68,10 @@ def test_a_fixed_target_is_found_from_ranges_and_surrounded(tmp_path: Path) -> N
 
 
 def test_a_moving_target_is_followed(tmp_path: Path) -> None:
-    summary = _fly(tmp_path, "--target-velocity", "1,0.5")
+    # At 4x: at 10x the commands' latency, tens of ms of wall time, is several tenths of
+    # a second simulated, and a team chasing a target at 1.1 m/s lags it by the criteria's
+    # margin (docs/sitl.md, "Flying on the estimate"); one loaded CI run missed there.
+    summary = _fly(tmp_path, "--target-velocity", "1,0.5", speed=4.0)
     why = {k: summary.get(k) for k in ("reason", "target_error_m", "nees", "radial_error")}
     assert summary["success"] is True, why
     assert summary["target_error_m"] < 1.0 and summary["nees"] < NEES_999, why
