@@ -26,6 +26,7 @@ from bridge.guidance.config import MissionConfig
 from bridge.guidance.fisher import range_variance_m2
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.ranges import encode_range
+from sitl.tracking import parse_velocity
 
 Array = NDArray[np.float64]
 
@@ -157,25 +158,15 @@ class Tee:
             c.on_message(msg, time_s)
 
 
-def _velocity(text: str) -> tuple[float, float]:
-    parts = text.split(",")
-    try:
-        vn, ve = (float(p) for p in parts)
-    except ValueError:
-        raise ConfigError(
-            "--target-velocity", text, "not a velocity", "use VN,VE in m/s, e.g. 2,0"
-        ) from None
-    return vn, ve
-
-
 def estimate_from_args(args: Any) -> FlyEstimate | None:
     """The flight's ``--estimate`` options, or None; moving-target flags need it."""
-    velocity = _velocity(getattr(args, "target_velocity", "0,0") or "0,0")
+    text = getattr(args, "target_velocity", "0,0") or "0,0"
+    velocity = parse_velocity(text)
     turn = float(getattr(args, "target_turn_rate", 0.0) or 0.0)
     if not getattr(args, "estimate", False):
         if velocity != (0.0, 0.0) or turn != 0.0:
             raise ConfigError(
-                "--target-velocity", velocity, "a moving target needs --estimate",
+                "--target-velocity", text, "a moving target needs --estimate",
                 "add --estimate",
             )  # fmt: skip
         return None

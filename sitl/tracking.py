@@ -330,7 +330,8 @@ def after_convergence(
     }
 
 
-def _velocity(text: str) -> tuple[float, float]:
+def parse_velocity(text: str) -> tuple[float, float]:
+    """``--target-velocity VN,VE`` in m/s."""
     try:
         vn, ve = (float(x) for x in text.split(","))
     except ValueError:
@@ -396,7 +397,7 @@ def spec_from_args(args: argparse.Namespace) -> EstimateSpec | None:
                 "--target-velocity", args.target_velocity, "needs --estimate", "add --estimate"
             )
         return None
-    vel = (0.0, 0.0) if args.target_velocity is None else _velocity(args.target_velocity)
+    vel = (0.0, 0.0) if args.target_velocity is None else parse_velocity(args.target_velocity)
     if args.target_turn_rate != 0.0 and vel == (0.0, 0.0):
         raise ConfigError(
             "--target-turn-rate",
