@@ -255,7 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--range-lag",
         type=float,
         metavar="S",
-        help="how long a range waits for the peers' before it is fused, simulated s (default 1)",
+        help="how long a range waits for the peers' before it is fused, simulated s "
+        "(default: 0.1 s of wall time, --time-scale x 0.1, at least 0.3)",
     )
     o = p.add_argument_group("output")
     o.add_argument("--log", type=Path, metavar="FILE.mcap", help="write a flight log (MCAP)")

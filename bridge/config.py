@@ -118,7 +118,9 @@ class BridgeConfig:
     target_prior_sigma_m: float = 30.0
     target_model: str = "static"  # static | cv | ct: fixed, constant velocity, turning
     range_source: str = "autopilot"  # or udpin:HOST:PORT where a ranging driver sends
-    range_lag_s: float = 1.0  # how long ranges wait for the peers' (team clock)
+    # How long ranges wait for the peers' (team clock) before they are fused; None: 0.1 s
+    # of wall time (time_scale x 0.1 s), at least 0.3 s (``fusion_lag_s``).
+    range_lag_s: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.connect, str) or not self.connect:
@@ -145,7 +147,6 @@ class BridgeConfig:
             "drift_tau_s",
             "drift_max_m_s",
             "target_prior_sigma_m",
-            "range_lag_s",
         )
         for name in positive:
             value = getattr(self, name)
@@ -182,6 +183,10 @@ class BridgeConfig:
             raise ConfigError("peer_broadcast_port", self.peer_broadcast_port, "must be 1..65535")
         if self.vehicle_index is not None and self.vehicle_index < 0:
             raise ConfigError("vehicle", self.vehicle_index, "must be >= 0")
+        lag = self.range_lag_s
+        if lag is not None and (isinstance(lag, bool) or not isinstance(lag, (int, float))
+                                or not (math.isfinite(lag) and lag > 0)):  # fmt: skip
+            raise ConfigError("range_lag_s", lag, "must be a finite number > 0 (seconds)")
         if self.target_model not in TARGET_MODELS:
             raise ConfigError(
                 "target_model", self.target_model, "unknown", f"use {', '.join(TARGET_MODELS)}"
@@ -202,6 +207,17 @@ class BridgeConfig:
                     "must be autopilot or a UDP address to listen on",
                     "e.g. udpin:127.0.0.1:15600",
                 )
+
+    @property
+    def fusion_lag_s(self) -> float:
+        """The exchange's lag: as given, else 0.1 s of wall time, at least 0.3 s. A
+        moving target's estimate is carried that far forward on its velocity before
+        guidance flies on it (a turning one at 4x: 0 of 3 flights met the criteria with
+        1 s, 2 of 2 with 0.4 s), and a report later than it is dropped (a fixed target's
+        is fused on arrival)."""
+        if self.range_lag_s is not None:
+            return float(self.range_lag_s)
+        return max(0.3, 0.1 * self.time_scale)
 
     @property
     def log_name(self) -> str:

@@ -698,7 +698,7 @@ class Daemon:
                 target_prior_sigma_m=self.cfg.target_prior_sigma_m,
                 target_velocity_prior_sigma_m_s=FilterSpec.velocity_prior_sigma_m_s,
                 target_model=self.cfg.target_model,
-                range_lag_s=self.cfg.range_lag_s,
+                range_lag_s=self.cfg.fusion_lag_s,
             )
         if self.cfg.origin_lla is not None:
             m.update(

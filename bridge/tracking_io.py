@@ -60,7 +60,7 @@ class TrackingShell:
     def start(self, sysid: int, prior_ne_m: Array, exchange: PeerExchange, flog: Any) -> None:
         spec = FilterSpec(self.cfg.target_prior_sigma_m, motion_model(self.cfg.target_model))
         self.tracker = OnboardTracker(
-            sysid, spec, self.cfg.mission, prior_ne_m, self.cfg.range_lag_s
+            sysid, spec, self.cfg.mission, prior_ne_m, self.cfg.fusion_lag_s
         )
         self.sysid, self._exchange, self._flog = sysid, exchange, flog
 

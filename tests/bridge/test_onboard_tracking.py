@@ -170,3 +170,15 @@ def test_team_clock_runs_at_the_autopilot_rate_when_its_utc_does_not() -> None:
     assert all(b - a == pytest.approx(1.0) for a, b in itertools.pairwise(stamps))
     tr.on_system_time(UTC0_US + 20_000_000, 500)  # rebooted: boot time went back
     assert tr.now_s(0.5) == team_seconds(UTC0_US + 20_000_000)
+
+
+def test_the_fusion_lag_defaults_to_a_tenth_of_a_wall_second_and_at_least_0_3_s() -> None:
+    from bridge.config import BridgeConfig
+    from bridge.errors import ConfigError
+
+    base = {"connect": "udpin:0.0.0.0:14540", "target_lat_deg": 1.0, "target_lon_deg": 2.0}
+    assert BridgeConfig(**base).fusion_lag_s == 0.3  # type: ignore[arg-type]
+    assert BridgeConfig(**base, time_scale=4.0).fusion_lag_s == pytest.approx(0.4)  # type: ignore[arg-type]
+    assert BridgeConfig(**base, time_scale=10.0, range_lag_s=0.5).fusion_lag_s == 0.5  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="range_lag_s"):
+        BridgeConfig(**base, range_lag_s=0.0)  # type: ignore[arg-type]
