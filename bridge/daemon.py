@@ -282,6 +282,7 @@ class Daemon:
             if self.tracking.tracker is None:
                 self.tracking.start(self.sysid, self.target_ne_m, self.exchange, self._flog)
             self.tracking.on_position(int(msg.time_boot_ms), ned)
+            self.tracking.update(self.sim_time_s())
         t = self.sim_time_s()
         if self._flog is not None and self.sysid is not None:
             self._flog.vehicle_state(

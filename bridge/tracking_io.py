@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.config import BridgeConfig
-from bridge.estimation.ekf import ConstantVelocity, CoordinatedTurn, MotionModel, StaticTarget
+from bridge.estimation.ekf import motion_model
 from bridge.estimation.team_filter import FilterSpec
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.link import UdpLink, parse_url
@@ -26,15 +26,6 @@ from bridge.tracking import Estimate, OnboardTracker, peer_report
 log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
-
-
-def motion_model(name: str) -> MotionModel:
-    """The filter's model for ``--target-model`` (the batch's process noise)."""
-    if name == "cv":
-        return ConstantVelocity(1e-4)
-    if name == "ct":
-        return CoordinatedTurn(1e-4, 1e-8)
-    return StaticTarget()
 
 
 class TrackingShell:
@@ -133,14 +124,13 @@ class TrackingShell:
         )
 
     # -- output -----------------------------------------------------------------------------
-    def target(self, time_boot_s: float) -> Estimate | None:
-        """Fuse what is due and return the estimate carried to now (None: the prior)."""
+    def update(self, time_boot_s: float) -> None:
+        """Fuse what is due and log the estimate: once per own position sample, in every
+        phase (guidance only reads the result, ``target``)."""
         tr = self.tracker
-        if tr is None:
-            return None
-        now = tr.now_s(time_boot_s)
-        if now is None:
-            return None
+        now = None if tr is None else tr.now_s(time_boot_s)
+        if tr is None or now is None:
+            return
         if tr.update(now) and self._flog is not None and self.sysid is not None:
             est = tr.estimate()
             assert est is not None
@@ -152,5 +142,12 @@ class TrackingShell:
                 ve_m_s=float(est.velocity_ne_m_s[1]),
                 cov_ne_m2=[float(x) for x in est.cov_ne_m2.reshape(4)],
             )  # fmt: skip
+
+    def target(self, time_boot_s: float) -> Estimate | None:
+        """The estimate carried to now (None before the first range: fly on the prior)."""
+        tr = self.tracker
+        now = None if tr is None else tr.now_s(time_boot_s)
+        if tr is None or now is None:
+            return None
         self.last = tr.estimate(now)
         return self.last

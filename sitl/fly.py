@@ -452,10 +452,11 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         )
         rangesim = None
         if est is not None and firmware:
+            assert target_at is not None
             rangesim = RangeSimulator(
-                est, frame, target, cfg,
+                est, frame, cfg,
                 {fw.sysid: ("127.0.0.1", range_ports[i]) for i, fw in enumerate(firmware)},
-                scenario.sim.seed, lambda t: est.motion.at(target, t)[0],
+                scenario.sim.seed, target_at,
             )  # fmt: skip
         truth = None if est is None else (target, est.motion, cfg.radius_m, frame)
         show = sys.stderr

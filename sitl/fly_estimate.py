@@ -104,14 +104,12 @@ class RangeSimulator:
         self,
         est: FlyEstimate,
         frame: MissionFrame,
-        truth0_ne_m: Array,
         cfg: MissionConfig,
         destinations: dict[int, tuple[str, int]],
         seed: int,
         target_at: Callable[[float], Array],
     ) -> None:
         self.est, self.frame, self.cfg = est, frame, cfg
-        self.truth0 = np.asarray(truth0_ne_m, dtype=np.float64)
         self.dest = destinations
         self.target_at = target_at
         self._rng = np.random.default_rng([int(seed), _NOISE_STREAM])

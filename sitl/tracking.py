@@ -33,17 +33,14 @@ from numpy.typing import NDArray
 
 from bridge.errors import ConfigError
 from bridge.estimation import (
-    ConstantAcceleration,
-    ConstantVelocity,
-    CoordinatedTurn,
     MotionModel,
-    StaticTarget,
     bound_from_prior,
     bound_predict,
     bound_update,
     nees,
     predict,
 )
+from bridge.estimation.ekf import motion_model
 from bridge.estimation.ranging import simulate_ranges
 from bridge.estimation.target import TargetMotion, truth_path
 from bridge.estimation.team_filter import FilterSpec, TargetFilter
@@ -104,13 +101,8 @@ class EstimateSpec:
             raise ConfigError("turn_rate", self.motion.turn_rate_rad_s, "must be finite")
 
     def model(self) -> MotionModel:
-        if not self.motion.moving:
-            return StaticTarget()
-        if self.motion_model == "ca":
-            return ConstantAcceleration(self.jerk_psd_m2_s5)
-        if self.motion_model == "ct":
-            return CoordinatedTurn(self.accel_psd_m2_s3, self.turn_psd_rad2_s3)
-        return ConstantVelocity(self.accel_psd_m2_s3)
+        name = self.motion_model if self.motion.moving else "static"
+        return motion_model(name, self.accel_psd_m2_s3, self.turn_psd_rad2_s3, self.jerk_psd_m2_s5)
 
     def start(self, seeds: Sequence[int], n: int, cfg: MissionConfig, t_s: Array) -> Tracker:
         return Tracker(self, seeds, n, cfg, t_s)

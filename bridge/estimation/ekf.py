@@ -215,6 +215,28 @@ class CoordinatedTurn:
         return self._f(x, dt_s), jac, q
 
 
+MOTION_MODEL_NAMES = ("static", "cv", "ca", "ct")
+
+
+def motion_model(
+    name: str,
+    accel_psd_m2_s3: float = 1e-4,
+    turn_psd_rad2_s3: float = 1e-8,
+    jerk_psd_m2_s5: float = 1e-4,
+) -> MotionModel:
+    """The filter's model by name: ``static``, ``cv`` (constant velocity), ``ca``
+    (constant acceleration) or ``ct`` (coordinated turn), with its process noise."""
+    if name == "static":
+        return StaticTarget()
+    if name == "ca":
+        return ConstantAcceleration(jerk_psd_m2_s5)
+    if name == "ct":
+        return CoordinatedTurn(accel_psd_m2_s3, turn_psd_rad2_s3)
+    if name == "cv":
+        return ConstantVelocity(accel_psd_m2_s3)
+    raise ConfigError("motion_model", name, f"use one of {', '.join(MOTION_MODEL_NAMES)}")
+
+
 @dataclass(frozen=True)
 class TargetEstimate:
     """Mean (..., S) and covariance (..., S, S) of the target state at ``t_s``."""

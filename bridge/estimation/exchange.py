@@ -82,11 +82,9 @@ class RangeExchange:
         reports = [self._pending.pop(k) for k in keys]
         self.released_until_s = max(self.released_until_s, horizon)
         if self._late:
-            # Late reports of a fixed target: fused now, after the on-time ones, in
-            # (time, sysid) order, at the release's time.
-            at = max(self.released_until_s, *(r.t_s for r in reports)) if reports else (
-                self.released_until_s
-            )  # fmt: skip
+            # Late reports of a fixed target: fused now, after the on-time ones (all at or
+            # before the horizon), in (time, sysid) order, at the horizon.
+            at = self.released_until_s
             for k in sorted(self._late):
                 r = self._late.pop(k)
                 self._late_seen.add(k)
