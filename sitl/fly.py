@@ -47,7 +47,7 @@ from sitl.gcs import GcsProtocol, tcp_feed
 from sitl.plan import FlightPlan, Ports, plan_flight
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 from sitl.scenario import SIMULATORS, Scenario, load_scenario
-from sitl.supervisor import Supervisor, stderr_echo
+from sitl.supervisor import Supervisor, describe_exit, stderr_echo
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -181,7 +181,14 @@ async def _watch(
             elif wall - last_line >= 5.0:
                 print(status_line(status, scenario.n), file=show, flush=True)
                 last_line = wall
-            sup.check_alive()
+            dead = sup.exited()
+            if dead is not None:
+                # The flight is over, but not the run: the others are stopped, the logs
+                # merged and the summary printed, with the cause as its reason.
+                text = describe_exit(dead)
+                print(f"nf-sitl fly: {dead.spec.name} {text}", file=show, flush=True)
+                why = f"{dead.spec.name} {text.splitlines()[0].rstrip(':')}"
+                return FlightOutcome(False, status.sim_time_s, wall, why)
             if tracker.done(status):
                 return FlightOutcome(True, status.sim_time_s, wall, "criteria held")
             if status.sim_time_s >= scenario.duration_s:

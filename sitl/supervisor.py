@@ -89,14 +89,9 @@ class Supervisor:
                 if self.echo is not None:
                     print(f"[{r.spec.name}] {text}", file=self.echo, flush=True)
 
-    def check_alive(self) -> None:
-        """Raise ``ProcessError`` if a process has exited on its own."""
-        for r in self.running:
-            if r.proc.returncode is not None:
-                tail = "\n  ".join(r.tail[-5:]) or "(no output)"
-                raise ProcessError(
-                    r.spec.name, f"exited early with status {r.proc.returncode}:\n  {tail}"
-                )
+    def exited(self) -> Running | None:
+        """The first process that has exited on its own, or None while all run."""
+        return next((r for r in self.running if r.proc.returncode is not None), None)
 
     async def stop(
         self, names: Sequence[str] | None = None, grace_s: float = 5.0, kill_s: float = 2.0
@@ -131,6 +126,17 @@ class Supervisor:
 
     async def __aexit__(self, *exc: object) -> None:
         await self.stop()
+
+
+def describe_exit(r: Running) -> str:
+    """``exited early with status -9 (SIGKILL)`` and the last lines it printed."""
+    code = r.proc.returncode
+    why = f"status {code}"
+    if code is not None and code < 0:
+        with contextlib.suppress(ValueError):
+            why += f" ({signal.Signals(-code).name})"
+    tail = "\n  ".join(r.tail[-5:]) or "(no output)"
+    return f"exited early with {why}:\n  {tail}"
 
 
 def stderr_echo(enabled: bool) -> TextIO | None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -48,3 +49,14 @@ def nf_log_analyze(path: Path) -> dict[str, Any]:
 def no_process_mentions(text: str) -> bool:
     p = subprocess.run(["pgrep", "-f", text], capture_output=True, text=True)
     return p.stdout.strip() == ""
+
+
+def wait_for_text(path: Path, text: str, timeout_s: float) -> None:
+    """Wait until the file ``path`` (a process's output) contains ``text``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        time.sleep(0.1)
+    tail = path.read_text(errors="replace")[-2000:] if path.exists() else "(no such file)"
+    raise AssertionError(f"{text!r} not in {path} after {timeout_s:g} s:\n{tail}")

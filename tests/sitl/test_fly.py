@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-from fly_helpers import nf_log_analyze, nf_sitl, no_process_mentions
+from fly_helpers import nf_log_analyze, nf_sitl, no_process_mentions, wait_for_text
 
 from bridge.flightlog.reader import read_log
 
@@ -89,3 +93,35 @@ def test_drift_compensation_brings_the_team_onto_its_goal_in_wind(tmp_path: Path
         # At the goal the law asks for ~0 and the bridge sends what cancels the wind.
         last = setpoints[-20]  # before the end action
         assert (last["vn_m_s"], last["ve_m_s"]) == pytest.approx((-0.3, 0.2), abs=0.1)
+
+
+def test_a_process_that_dies_ends_the_flight_and_nothing_is_lost(tmp_path: Path) -> None:
+    """The mock is SIGKILLed once the bridges fly: the harness says which process died and
+    how, stops the rest, still merges the logs and prints the summary, and exits 1."""
+    out = tmp_path / "flight.mcap"
+    argv = [sys.executable, "-m", "sitl.cli", "fly", "--vehicles", "2", "--speed", "4"]
+    argv += ["--json", "--out", str(out)]
+    with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as p:
+        try:
+            bridge_log = tmp_path / "flight.d" / "bridge0.log"
+            wait_for_text(bridge_log, "-> control", 120)
+            pids = subprocess.run(
+                ["pgrep", "-P", str(p.pid), "-f", "mock-autopilot"], capture_output=True, text=True
+            ).stdout.split()
+            assert len(pids) == 1, pids
+            os.kill(int(pids[0]), signal.SIGKILL)
+            stdout, stderr = p.communicate(timeout=60)
+        finally:
+            if p.poll() is None:
+                p.terminate()
+                p.communicate(timeout=30)
+    assert p.returncode == 1, stderr[-3000:]
+    assert "mock exited early with status -9 (SIGKILL)" in stderr
+    summary = json.loads(stdout)
+    assert summary["success"] is False
+    assert summary["reason"] == "mock exited early with status -9 (SIGKILL)"
+    log = read_log(out)  # merged from what the bridges wrote up to then
+    assert {"/vehicle/1/state", "/vehicle/2/state"} <= {m.topic for m in log.messages}
+    events = [m.data["message"] for m in log.messages if m.topic == "/events"]
+    assert any("mock exited early" in e for e in events), events[-5:]
+    assert no_process_mentions(str(tmp_path))
