@@ -170,6 +170,8 @@ class Daemon:
         self.last_sent_at_s = -math.inf
         self.setpoints_sent = 0
         self.stalls = 0
+        self.stalled_at_s: float | None = None  # when the last stall ended (our clock)
+        self.stall_s = 0.0
         self.last_step: NFStep | None = None
         self._team_checked: int | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
@@ -532,6 +534,8 @@ class Daemon:
                 our_mode=self.machine.confirmed_mode if not self.ending else None,
                 armed_by_us=self.armed_by_us,
                 failsafe_mode=ap.hold_mode if ap is not None else "",
+                stalled_at_s=self.stalled_at_s,
+                stall_s=self.stall_s,
             ),
         )
         for text in self.safety.events[before:]:
@@ -553,6 +557,10 @@ class Daemon:
         tick_s = 0.1  # start-up and safety tick (simulation seconds)
         resend_s = 1.0 / self.cfg.resend_rate_hz
         last_hb = -math.inf
+        # Lateness is judged from one wake-up to the next, so that a stall anywhere in the
+        # cycle counts (SIGSTOP in a message handler or in this loop's own work too), not
+        # only one that falls inside the wait.
+        woke_at = time.monotonic()
         while True:
             now = self.now()
             if now - last_hb >= 1.0:
@@ -608,14 +616,15 @@ class Daemon:
             if self.commanding:
                 wait_s = min(wait_s, self.last_sent_at_s + resend_s - self.now())
             wait_wall_s = max(wait_s, 0.0005) / self.time_rate()
-            slept_from = time.monotonic()
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(wait_wall_s):
                     await self._wake.wait()
-            late_s = time.monotonic() - slept_from - wait_wall_s
+            late_s = time.monotonic() - woke_at - wait_wall_s
+            woke_at = time.monotonic()
             if late_s > STALL_REPORT_S:
                 # Nothing we send goes out meanwhile: worth knowing when a watchdog trips.
                 self.stalls += 1
+                self.stalled_at_s, self.stall_s = self.now(), late_s * self.time_rate()
                 self.event("warning", f"event loop stalled for {late_s:.2f} s wall (CPU?)")
             if self._fatal is not None:
                 return

@@ -7,7 +7,11 @@ Rules, in order of precedence:
    else took the vehicle. Verdict ``TAKEN_OVER``, latched forever: stop commanding at
    once and never switch back.
 2. Link loss: no autopilot HEARTBEAT for ``link_timeout_s`` -> ``LINK_LOST``: stop
-   commanding and let the autopilot's own failsafe act. When heartbeats return the
+   commanding and let the autopilot's own failsafe act. Our own outage counts the same:
+   if the daemon's process stalled (SIGSTOP, CPU starvation) and the vehicle shows the
+   firmware's failsafe hold within ``link_timeout_s`` after the stall ended, our
+   setpoints stopped reaching it; that is a link loss on our side, not a pilot's
+   takeover. When heartbeats return the
    verdict is ``RESUME`` if resuming is configured *and* the vehicle is in the daemon's
    mode or in the firmware's own failsafe hold (what an offboard-loss failsafe leaves it
    in); any other mode then is a pilot's, so ``TAKEN_OVER``. Without resume: ``IDLE``,
@@ -64,6 +68,10 @@ class SafetyInputs:
     armed_by_us: bool
     #: the firmware's failsafe hold mode (accepted on resume)
     failsafe_mode: str
+    #: when the daemon's own last stall (nothing sent meanwhile) ended; None if never
+    stalled_at_s: float | None = None
+    #: how long that stall was (daemon clock s)
+    stall_s: float = 0.0
 
 
 @dataclass
@@ -73,6 +81,7 @@ class SafetyMonitor:
     events: list[str] = field(default_factory=list)
     _latched: Verdict | None = None
     _link_lost: bool = False
+    _our_outage: bool = False  # the last link loss was our own stall
 
     def evaluate(self, now_s: float, x: SafetyInputs) -> Verdict:
         v = self._decide(now_s, x)
@@ -83,7 +92,7 @@ class SafetyMonitor:
 
     def acknowledge_resume(self) -> None:
         """The daemon restarted its start-up sequence after a link loss."""
-        self._link_lost = False
+        self._link_lost = self._our_outage = False
         self.verdict = Verdict.OK
 
     def _decide(self, now_s: float, x: SafetyInputs) -> Verdict:
@@ -94,6 +103,16 @@ class SafetyMonitor:
         )
         if x.heartbeat_at_s is not None and not hb_fresh:
             self._link_lost = True
+            return Verdict.LINK_LOST
+        if (
+            not self._link_lost
+            and x.our_mode is not None
+            and x.mode == x.failsafe_mode
+            and x.mode != x.our_mode
+            and x.stalled_at_s is not None
+            and 0.0 <= now_s - x.stalled_at_s <= self.limits.link_timeout_s
+        ):
+            self._link_lost = self._our_outage = True
             return Verdict.LINK_LOST
         if self._link_lost:
             if not self.limits.resume_after_link_loss:
@@ -127,6 +146,11 @@ class SafetyMonitor:
             return (
                 f"HEARTBEAT shows mode {x.mode} armed={x.armed}, we set {x.our_mode}: "
                 f"someone else has the vehicle{hint}; not commanding any more"
+            )
+        if v is Verdict.LINK_LOST and self._our_outage:
+            return (
+                f"this process stalled for {x.stall_s:.1f} s and the firmware's failsafe "
+                f"took the vehicle ({x.mode}): our link loss, not a pilot's; stopped commanding"
             )
         if v is Verdict.LINK_LOST:
             age = now_s - (x.heartbeat_at_s or now_s)

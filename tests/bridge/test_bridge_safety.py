@@ -110,3 +110,28 @@ def test_speed_limit_and_nan() -> None:
 def test_altitude_hold_sign_and_saturation() -> None:
     assert altitude_hold_vz_m_s(0.0, 20.0, 1.0, 2.0) == -2.0  # below: climb (NED up < 0)
     assert altitude_hold_vz_m_s(20.5, 20.0, 1.0, 2.0) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("resume", [False, True])
+def test_failsafe_hold_right_after_our_own_stall_is_our_link_loss(resume: bool) -> None:
+    m = mon(link_timeout_s=3.0, resume_after_link_loss=resume)
+    held = replace(BASE, heartbeat_at_s=12.0, mode="AUTO.LOITER", stalled_at_s=11.0, stall_s=1.5)
+    assert m.evaluate(12.0, held) is Verdict.LINK_LOST
+    assert "stalled for 1.5 s" in m.events[-1] and "not a pilot" in m.events[-1]
+    assert m.evaluate(12.1, replace(held, heartbeat_at_s=12.1)) is (
+        Verdict.RESUME if resume else Verdict.IDLE
+    )
+
+
+@pytest.mark.parametrize(
+    ("mode", "stalled_at_s"),
+    [
+        ("AUTO.LOITER", None),  # no stall of ours: whoever chose the hold, it was not us
+        ("AUTO.LOITER", 8.5),  # our stall ended more than link_timeout_s before
+        ("POSCTL", 11.9),  # right after a stall, but not the firmware's failsafe mode
+    ],
+)
+def test_other_mode_changes_stay_takeovers(mode: str, stalled_at_s: float | None) -> None:
+    m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
+    x = replace(BASE, heartbeat_at_s=12.0, mode=mode, stalled_at_s=stalled_at_s, stall_s=1.5)
+    assert m.evaluate(12.0, x) is Verdict.TAKEN_OVER

@@ -1,0 +1,160 @@
+"""Process faults in flight, on the mock: a bridge killed and restarted, a bridge frozen.
+
+Whole processes over real UDP at ``--speed 10`` (see ``bridge_fleet.Fleet`` for the
+stretched watchdogs). The vehicle whose bridge fails is sysid 1 (bridge 0).
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from bridge_fleet import Fleet, wait_for
+
+pytestmark = pytest.mark.slow
+
+OURS = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
+
+
+@pytest.fixture
+def fleets() -> Iterator[list[Fleet]]:
+    made: list[Fleet] = []
+    yield made
+    for f in made:
+        f.close()
+
+
+def team_of_three(
+    made: list[Fleet], tmp: Path, personality: str, bridge0_args: tuple[str, ...] = ()
+) -> Fleet:
+    # PX4 with COM_OBL_RC_ACT = 5: the offboard-loss failsafe holds the vehicle where it is
+    # (the default, 0, descends it to a landing without RC: nothing airborne to take over).
+    extra = ["--failsafe", "hold"] if personality == "px4" else []
+    f = Fleet(3, personality, speed=10.0, tmp=tmp, mock_args=["--telemetry-hz", "5", *extra])
+    made.append(f)
+    f.start_mock()
+    for i in range(3):
+        f.start_bridge(i, *(bridge0_args if i == 0 else ()))
+    wait_for(lambda: f.converged([1, 2, 3]), 60, "team of 3", poll_s=0.2)
+    return f
+
+
+def lowest_altitude_m(f: Fleet, sysid: int, after_t_s: float) -> float:
+    assert f.gcs is not None
+    with f.gcs.lock:
+        return min(s.rel_alt_m for s in f.gcs.samples[sysid] if s.t_s >= after_t_s)
+
+
+def now_s(f: Fleet, sysid: int) -> float:
+    """The vehicle's latest boot time (simulated s) as the GCS heard it."""
+    assert f.gcs is not None
+    latest = f.gcs.latest([sysid])
+    assert latest is not None
+    return latest[sysid].t_s
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_killed_bridge_restarted_takes_its_airborne_vehicle_back(
+    fleets: list[Fleet], tmp_path: Path, personality: str
+) -> None:
+    f = team_of_three(fleets, tmp_path, personality)
+    assert f.gcs is not None and f.mission is not None
+    killed_at = now_s(f, 1)
+    assert f.stop("bridge0", signal.SIGKILL) == -signal.SIGKILL
+
+    # The firmware's own failsafe: PX4 leaves OFFBOARD for its hold; ArduPilot stays in
+    # GUIDED and stops once GUID_TIMEOUT passes without a setpoint.
+    if personality == "px4":
+        wait_for(lambda: f.gcs.mode(1, "px4") == "AUTO.LOITER", 10, "PX4 failsafe hold")
+    else:
+        wait_for(lambda: f.gcs.latest([1])[1].speed_m_s < 0.05, 10, "ArduPilot stopped")  # type: ignore[index]
+        assert f.gcs.mode(1, "ardupilot") == "GUIDED"
+    # The others drop it from the team, keep avoiding it, and re-space for two.
+    wait_for(lambda: "peer 1 left: team of 2" in f.log("bridge1"), 10, "peer timeout")
+    assert "still avoided at its last position" in f.log("bridge1")
+    wait_for(lambda: f.converged([2, 3]), 60, "team of 2", poll_s=0.2)
+
+    # The same bridge, the same flags: it takes the vehicle back in the air.
+    restarted_at = now_s(f, 1)
+    f.procs["bridge0-again"] = subprocess.Popen(
+        f.bridge_argv(0),
+        stdout=open(tmp_path / "bridge0-again.log", "wb"),  # noqa: SIM115 (closed with the process)
+        stderr=subprocess.STDOUT,
+    )
+    wait_for(lambda: f.gcs.mode(1, personality) == OURS[personality], 20, "our mode again")
+    wait_for(lambda: f.converged([1, 2, 3]), 60, "team of 3 again", poll_s=0.2)
+    again = f.log("bridge0-again")
+    assert "arm -> climb: HEARTBEAT shows armed" in again, again[-2000:]
+    assert "command arm" not in again and "command takeoff" not in again
+    assert "peer 1 joined: team of 3" in f.log("bridge1").split("peer 1 left", 1)[1]
+    # Never near the ground in between (no landing, no second take-off), never too close.
+    assert lowest_altitude_m(f, 1, killed_at) > 0.8 * f.mission.altitude_m
+    assert f.min_distance_over_run_m([1, 2, 3], after_t_s=killed_at) > f.mission.collision_radius_m
+    assert restarted_at > killed_at
+
+
+@pytest.mark.parametrize(
+    ("personality", "resume"), [("px4", True), ("px4", False), ("ardupilot", False)]
+)
+def test_frozen_bridge_recovers_and_nothing_unsafe_happens(
+    fleets: list[Fleet], tmp_path: Path, personality: str, resume: bool
+) -> None:
+    """SIGSTOP for 1.5 s wall (15 s simulated at 10x), then SIGCONT. PX4's offboard-loss
+    failsafe (10 s here) holds the vehicle meanwhile; the thawed bridge knows its own stall
+    caused it: with ``--resume`` it takes the vehicle back, without it stays idle (a
+    link loss of ours, not a pilot's takeover). ArduPilot stops after GUID_TIMEOUT and
+    stays in GUIDED, so the bridge simply carries on."""
+    f = team_of_three(fleets, tmp_path, personality, ("--resume",) if resume else ())
+    assert f.gcs is not None and f.mission is not None
+    frozen_at = now_s(f, 1)
+    f.procs["bridge0"].send_signal(signal.SIGSTOP)
+    try:
+        wait_for(lambda: now_s(f, 1) > frozen_at + 15.0, 10, "15 s simulated")
+        if personality == "px4":
+            assert f.gcs.mode(1, "px4") == "AUTO.LOITER"  # the firmware's failsafe acted
+    finally:
+        f.procs["bridge0"].send_signal(signal.SIGCONT)
+
+    def log() -> str:
+        return f.log("bridge0")
+
+    wait_for(lambda: "event loop stalled" in log(), 5, "the stall reported")
+    if personality == "px4":
+        wait_for(lambda: "our link loss, not a pilot's" in log(), 5, "own outage seen")
+        assert "someone else has the vehicle" not in log()
+    if resume or personality == "ardupilot":
+        wait_for(lambda: f.gcs.mode(1, personality) == OURS[personality], 10, "control again")
+        wait_for(lambda: f.converged([1, 2, 3]), 30, "team of 3 again", poll_s=0.2)
+        if resume:
+            assert "resuming: restarting the start-up sequence" in log()
+    else:
+        wait_for(lambda: "not resuming" in log(), 5, "idle")
+        time_idle = now_s(f, 1)
+        wait_for(lambda: now_s(f, 1) > time_idle + 10.0, 5, "10 s simulated")
+        assert f.gcs.mode(1, "px4") == "AUTO.LOITER"  # left to the firmware, as documented
+        assert f.alive("bridge0")
+    assert lowest_altitude_m(f, 1, frozen_at) > 0.8 * f.mission.altitude_m
+    assert f.min_distance_over_run_m([1, 2, 3], after_t_s=frozen_at) > f.mission.collision_radius_m
+
+
+def test_killed_autopilot_is_reported_and_the_bridges_end_cleanly(
+    fleets: list[Fleet], tmp_path: Path
+) -> None:
+    """The mock dies (SIGKILL) under a flying team: every bridge reports the link loss
+    after --link-timeout (20 s simulated here), keeps running for the autopilot to come
+    back, and on SIGTERM skips its end action (nothing to fly it on) and exits 0."""
+    f = team_of_three(fleets, tmp_path, "px4")
+    assert f.stop("mock", signal.SIGKILL) == -signal.SIGKILL
+    for i in range(3):
+        wait_for(
+            lambda i=i: "link_lost: no autopilot HEARTBEAT" in f.log(f"bridge{i}"),  # type: ignore[misc]
+            10,
+            f"bridge{i} link loss",
+        )
+    for i in range(3):
+        assert f.alive(f"bridge{i}")
+        assert f.stop(f"bridge{i}", signal.SIGTERM) == 0
+        assert "end action skipped: not commanding" in f.log(f"bridge{i}")
