@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from bridge.errors import ConfigError
+from bridge.fieldtypes import check_field_types
 from bridge.guidance import MissionConfig
 
 EndAction = Literal["hold", "land", "rtl"]
@@ -123,6 +124,7 @@ class BridgeConfig:
     range_lag_s: float | None = None
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         if not isinstance(self.connect, str) or not self.connect:
             raise ConfigError("connect", self.connect, "is required", "e.g. udpin:0.0.0.0:14540")
         if not -90.0 <= self.target_lat_deg <= 90.0:
@@ -255,6 +257,12 @@ def _check_keys(table_name: str, table: dict[str, Any], allowed: set[str]) -> No
             )
 
 
+def _path(name: str, value: Any) -> Path:
+    if not isinstance(value, str) or not value:
+        raise ConfigError(name, value, "must be a file path (a string)")
+    return Path(value)
+
+
 def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> BridgeConfig:
     """Build the configuration of vehicle ``vehicle_index`` from a scenario TOML file.
 
@@ -289,7 +297,7 @@ def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> Br
 
     kw: dict[str, Any] = {}
     for key, value in bridge_t.items():
-        kw[key] = Path(value) if key == "log_path" else value
+        kw[key] = _path("bridge.log_path", value) if key == "log_path" else value
     guidance_kw: dict[str, Any] = dict(guidance_t)
     for key, gkey in _MISSION_TO_GUIDANCE.items():
         if key in mission:
@@ -317,7 +325,7 @@ def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> Br
     if "altitude_m" in me:
         kw["altitude_m"] = me["altitude_m"]
     if "log" in me:
-        kw["log_path"] = Path(me["log"])
+        kw["log_path"] = _path(f"vehicles[{vehicle_index}].log", me["log"])
     if "range_source" in me:
         kw["range_source"] = me["range_source"]
     if "peer_listen" in me:

@@ -179,6 +179,15 @@ class Daemon:
         self._wake = asyncio.Event()
         self._flog: Any = None
         self.events: list[str] = []
+        # What each message from the autopilot does; the sockets open in run().
+        d = self.dispatcher
+        d.on("HEARTBEAT", self._on_heartbeat)
+        d.on("GLOBAL_POSITION_INT", self._on_gpi)
+        d.on("EKF_STATUS_REPORT", self._on_ekf)
+        d.on("SYSTEM_TIME", self._on_system_time)
+        if cfg.estimate and cfg.range_source == "autopilot":
+            d.on("DISTANCE_SENSOR", self._on_range)
+        d.on("STATUSTEXT", self._on_statustext)
 
     def _wake_up(self) -> None:
         self._wake.set()
@@ -720,14 +729,6 @@ class Daemon:
 
     async def run(self, stop: asyncio.Event, log_start_unix_ns: int | None = None) -> Outcome:
         """Fly until ``stop`` is set (then end action) or a fatal condition."""
-        d = self.dispatcher
-        d.on("HEARTBEAT", self._on_heartbeat)
-        d.on("GLOBAL_POSITION_INT", self._on_gpi)
-        d.on("EKF_STATUS_REPORT", self._on_ekf)
-        d.on("SYSTEM_TIME", self._on_system_time)
-        if self.cfg.estimate and self.cfg.range_source == "autopilot":
-            d.on("DISTANCE_SENSOR", self._on_range)
-        d.on("STATUSTEXT", self._on_statustext)
         if self.cfg.log_path is not None:
             from bridge.flightlog import FlightLogWriter
 

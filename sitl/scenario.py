@@ -200,9 +200,26 @@ def _non_negative(name: str, value: Any) -> None:
         raise ConfigError(name, value, "must be a number >= 0")
 
 
-def _check(table: str, data: Any, allowed: set[str]) -> dict[str, Any]:
+def _numbers(name: str, value: Any, n: int, shape: str) -> tuple[float, ...]:
+    """``value`` as ``n`` finite floats, or a ConfigError naming ``name``."""
+    if (
+        not isinstance(value, (list, tuple))
+        or len(value) != n
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+        or not all(math.isfinite(v) for v in value)
+    ):
+        raise ConfigError(name, value, f"expected {shape}: {n} finite numbers")
+    return tuple(float(v) for v in value)
+
+
+def _table(name: str, data: Any) -> dict[str, Any]:
     if not isinstance(data, dict):
-        raise ConfigError(table, data, "must be a table")
+        raise ConfigError(name, data, "must be a table")
+    return data
+
+
+def _check(table: str, data: Any, allowed: set[str]) -> dict[str, Any]:
+    _table(table, data)
     for key in data:
         if key not in allowed:
             raise ConfigError(
@@ -235,24 +252,32 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     harness_t = _check("harness", data.get("harness", {}), _HARNESS)
     sim_kw: dict[str, Any] = dict(sim_t)
     if "home" in sim_kw:
-        sim_kw["home"] = tuple(float(v) for v in sim_kw["home"])
+        sim_kw["home"] = _numbers("sim.home", sim_kw["home"], 3, "[LAT, LON, ALT]")
     if "extra_args" in sim_kw:
-        sim_kw["extra_args"] = tuple(str(v) for v in sim_kw["extra_args"])
+        args = sim_kw["extra_args"]
+        if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
+            raise ConfigError("sim.extra_args", args, "must be a list of strings (flags)")
+        sim_kw["extra_args"] = tuple(args)
     if "speed" in sim_kw:
+        _positive("sim.speed", sim_kw["speed"])
         sim_kw["speed"] = float(sim_kw["speed"])
     if sim_kw.get("simulator") in ("px4", "ardupilot"):
         sim_kw["personality"] = sim_kw["simulator"]
+    duration_s = harness_t.get("duration_s", base.duration_s)
+    _positive("harness.duration_s", duration_s)
+    settle_s = harness_t.get("settle_s", base.settle_s)
+    _non_negative("harness.settle_s", settle_s)
     scenario = Scenario(
         name=str(data.get("name", source if source != "<scenario>" else "scenario")),
         mission=mission,
         guidance=dict(
             _check("guidance", data.get("guidance", {}), set(MissionConfig.__dataclass_fields__))
         ),
-        peers=dict(data.get("peers", {})),
-        bridge=dict(data.get("bridge", {})),
+        peers=dict(_table("peers", data.get("peers", {}))),
+        bridge=dict(_table("bridge", data.get("bridge", {}))),
         sim=SimSpec(**sim_kw),
-        duration_s=float(harness_t.get("duration_s", base.duration_s)),
-        settle_s=float(harness_t.get("settle_s", base.settle_s)),
+        duration_s=float(duration_s),
+        settle_s=float(settle_s),
     )
     scenario.validate()
     return scenario

@@ -141,3 +141,33 @@ def test_cli_bad_flag_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
 
     assert main(["--connect", "udpin:0.0.0.0:1", "--target", "95,8"]) == 2
     assert "latitude" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("kw", "field", "says"),
+    [
+        ({"altitude_m": "20"}, "altitude_m", "must be a number"),
+        ({"resume_after_link_loss": 1}, "resume_after_link_loss", "must be true or false"),
+        ({"vehicle_index": 1.5}, "vehicle_index", "a whole number or unset"),
+        ({"end_action": ["hold"]}, "end_action", "one of 'hold', 'land', 'rtl'"),
+        ({"log_path": 5}, "log_path", "a file path or unset"),
+        ({"peers": ["127.0.0.1:1"]}, "peers", "a list of a HostPort"),
+        ({"range_lag_s": True}, "range_lag_s", "a number or unset"),
+    ],
+)
+def test_wrong_types_name_the_field_and_the_type(
+    kw: dict[str, object], field: str, says: str
+) -> None:
+    with pytest.raises(ConfigError) as e:
+        BridgeConfig(connect="udpin:0.0.0.0:14540", target_lat_deg=47, target_lon_deg=8, **kw)  # type: ignore[arg-type]
+    assert e.value.field == field and says in str(e.value)
+
+
+def test_scenario_values_of_the_wrong_type_are_config_errors(tmp_path: Path) -> None:
+    f = tmp_path / "s.toml"
+    f.write_text(SCENARIO.replace("altitude_m = 15.0", "altitude_m = [15]"))
+    with pytest.raises(ConfigError, match="altitude_m"):
+        config_from_scenario(f, 0)
+    f.write_text(SCENARIO.replace("time_scale = 10.0", "log_path = 0"))
+    with pytest.raises(ConfigError, match=r"bridge\.log_path"):
+        config_from_scenario(f, 0)
