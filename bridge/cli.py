@@ -353,6 +353,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     try:
         return asyncio.run(_amain(cfg, args.log_start_ns))
+    except ConfigError as exc:  # found only on opening it (the log file)
+        print(f"nf-bridge: configuration: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     except BridgeError as exc:
         print(f"nf-bridge [{cfg.log_name}]: {exc}", file=sys.stderr)
         return 1

@@ -20,6 +20,7 @@ from typing import Any, Literal
 from bridge.errors import ConfigError
 from bridge.fieldtypes import check_field_types
 from bridge.guidance import MissionConfig
+from bridge.mavlink.link import parse_url
 
 EndAction = Literal["hold", "land", "rtl"]
 END_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
@@ -127,6 +128,7 @@ class BridgeConfig:
         check_field_types(self)
         if not isinstance(self.connect, str) or not self.connect:
             raise ConfigError("connect", self.connect, "is required", "e.g. udpin:0.0.0.0:14540")
+        parse_url(self.connect)  # a bad URL is a configuration error, found here
         if not -90.0 <= self.target_lat_deg <= 90.0:
             raise ConfigError("target", self.target_lat_deg, "latitude must be in -90..90")
         if not -180.0 <= self.target_lon_deg <= 180.0:
@@ -194,8 +196,6 @@ class BridgeConfig:
                 "target_model", self.target_model, "unknown", f"use {', '.join(TARGET_MODELS)}"
             )
         if self.range_source != "autopilot":
-            from bridge.mavlink.link import parse_url
-
             try:
                 kind = parse_url(self.range_source).kind
             except ConfigError as exc:

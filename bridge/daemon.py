@@ -732,14 +732,19 @@ class Daemon:
         if self.cfg.log_path is not None:
             from bridge.flightlog import FlightLogWriter
 
-            self.cfg.log_path.parent.mkdir(parents=True, exist_ok=True)
-            self._flog = FlightLogWriter(
-                self.cfg.log_path,
-                mission=self._mission_record(),
-                start_unix_ns=log_start_unix_ns
-                if log_start_unix_ns is not None
-                else time.time_ns(),
-            )
+            try:
+                self.cfg.log_path.parent.mkdir(parents=True, exist_ok=True)
+                self._flog = FlightLogWriter(
+                    self.cfg.log_path,
+                    mission=self._mission_record(),
+                    start_unix_ns=log_start_unix_ns
+                    if log_start_unix_ns is not None
+                    else time.time_ns(),
+                )
+            except OSError as exc:
+                raise ConfigError(
+                    "--log", str(self.cfg.log_path), f"cannot write: {exc.strerror or exc}"
+                ) from None
         try:
             await self.link.start()
             await self.exchange.start()

@@ -44,10 +44,11 @@ class FlyEstimate:
     range_rate_hz: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("prior_sigma_m", "range_rate_hz"):
+        names = (("prior_sigma_m", "--target-prior-sigma"), ("range_rate_hz", "range_rate_hz"))
+        for name, flag in names:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"--{name.replace('_', '-')}", v, "must be > 0")
+                raise ConfigError(flag, v, "must be > 0")
         if not all(math.isfinite(v) for v in (*self.velocity_ne_m_s, self.turn_rate_deg_s)):
             raise ConfigError("--target-velocity", self.velocity_ne_m_s, "must be finite")
 
