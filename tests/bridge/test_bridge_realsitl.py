@@ -11,6 +11,8 @@ under the bridges' control, three things happen to three vehicles at once:
   bridge must see the takeover, stop commanding and never switch back.
 - vehicle 2: its bridge gets SIGTERM and flies its end action (land); the HEARTBEAT
   must show the landing mode, the bridge exit 0 and the vehicle land.
+- then vehicle 0's bridge is restarted with the same flags while the vehicle is still in
+  the air: it must take it back without an arm or takeoff command.
 
 Skipped, with the reason, when NF_PX4_SITL / NF_ARDUPILOT_SITL is not set.
 """
@@ -160,6 +162,20 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
         assert after and max(after) < 0.5, f"stopped after GUID_TIMEOUT: {after}"
         s0 = team.latest(0)
         assert s0 is not None and s0.rel_alt_m > 0.5 * team.mission.altitude_m, "still airborne"
+    # Vehicle 0 again: the same bridge, the same flags, restarted while the vehicle is in
+    # the air (PX4 descending in POSCTL, ArduPilot stopped in GUIDED). It takes the
+    # vehicle back without arming or taking off: the firmware shows it armed and airborne.
+    assert team.procs["bridge0"].wait(5) == -signal.SIGKILL
+    team.start_bridge(0)  # its log starts afresh
+    wait_for(
+        lambda: "climb -> control" in team.log("bridge0") and _flying(team, 0),
+        60,
+        "v0 under control again",
+        detail=team.describe,
+    )
+    again = team.log("bridge0")
+    assert "arm -> climb: HEARTBEAT shows armed" in again, again[-3000:]
+    assert "command arm" not in again and "command takeoff" not in again
     # Vehicle 2 lands.
     wait_for(
         lambda: (s := team.latest(2)) is not None and s.rel_alt_m < 1.0,
