@@ -87,7 +87,8 @@ def main() -> None:
     load0 = os.getloadavg()
     print(
         f"setup: {platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}, "
-        f"numpy {np.__version__}; load avg at start {load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f}"
+        f"numpy {np.__version__}; load avg at start "
+        f"{load0[0]:.2f} / {load0[1]:.2f} / {load0[2]:.2f}"
     )
     print(f"baseline: empty Python loop {empty_loop_us(args.repeat) * 1e3:.1f} ns per iteration")
     print(

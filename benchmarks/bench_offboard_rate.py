@@ -13,6 +13,11 @@ seconds after start: setpoints per second per vehicle, the p50/p99/max interval 
 consecutive setpoints, intervals above 100 ms and above COM_OF_LOSS_T, and offboard-loss
 failsafes (the mock's "offboard lost" reports plus any HEARTBEAT leaving OFFBOARD on the
 GCS port). Ends with the team's metrics from the GCS stream. Prints one JSON record.
+
+``--flood HZ`` (with ``--flood-after S``, ``--flood-for S``): a child process sends HZ
+datagrams/s of random bytes (1 to 300 of them, a third starting with a MAVLink 2 magic) to
+bridge 0's peer port for that window, counted from control; the record then gives that
+bridge's setpoint intervals inside the window apart (``interval_ms_during_flood``).
 """
 
 from __future__ import annotations
@@ -95,12 +100,33 @@ class Relay:
         return list(json.loads(self.out.read_text()))
 
 
+def flood(ports: list[int], rate_hz: float, start_at: float, seconds: float) -> None:
+    """Send garbage to ``ports`` at ``rate_hz`` in total from monotonic ``start_at`` on."""
+    rng = np.random.default_rng(1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    pool = [bytes(rng.integers(0, 256, rng.integers(1, 301), dtype=np.uint8)) for _ in range(4096)]
+    pool = [(b"\xfd" + d[1:]) if k % 3 == 0 else d for k, d in enumerate(pool)]
+    while time.monotonic() < start_at:
+        time.sleep(0.01)
+    sent = 0
+    while (now := time.monotonic()) < start_at + seconds:
+        due = int((now - start_at) * rate_hz)
+        while sent < due:
+            sock.sendto(pool[sent % len(pool)], ("127.0.0.1", ports[sent % len(ports)]))
+            sent += 1
+        time.sleep(0.002)
+    print(json.dumps({"sent": sent, "rate_hz": sent / seconds}), flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--vehicles", type=int, default=5)
     p.add_argument("--duration", type=float, default=600.0, help="wall seconds from start")
     p.add_argument("--speed", type=float, default=1.0)
     p.add_argument("--personality", default="px4", choices=["px4", "ardupilot"])
+    p.add_argument("--flood", type=float, default=0.0, help="garbage datagrams/s to the peer ports")
+    p.add_argument("--flood-after", type=float, default=10.0, help="s after control (10)")
+    p.add_argument("--flood-for", type=float, default=10.0, help="s of flood (10)")
     args = p.parse_args()
     n = args.vehicles
     tmp = Path(tempfile.mkdtemp(prefix="bench_offboard_"))
@@ -136,6 +162,8 @@ def main() -> None:
     ours = "OFFBOARD" if args.personality == "px4" else "GUIDED"
     ids = list(range(1, n + 1))
     t_control: float | None = None
+    flood_window: tuple[float, float] | None = None
+    flooder: subprocess.Popen[str] | None = None
     mode_losses = 0
     try:
         while time.monotonic() - t_start < args.duration:
@@ -149,10 +177,28 @@ def main() -> None:
                     and all(latest[s].rel_alt_m > mission.altitude_m - 1.5 for s in ids)
                 ):
                     t_control = time.monotonic()
+                    if args.flood > 0:
+                        t0 = t_control + args.flood_after
+                        flood_window = (t0, t0 + args.flood_for)
+                        code = (
+                            f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); "
+                            f"from bench_offboard_rate import flood; "
+                            f"flood({peers[:1]!r}, {args.flood}, {t0!r}, {args.flood_for})"
+                        )
+                        flooder = subprocess.Popen(
+                            [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True
+                        )
             elif any(m != ours for m in modes):
                 mode_losses += 1
                 t_control = time.monotonic()  # count each loss once; keep going
     finally:
+        flood_report = None
+        if flooder is not None:
+            try:
+                flood_report = json.loads(flooder.communicate(timeout=args.flood_for + 30)[0])
+            except (subprocess.TimeoutExpired, json.JSONDecodeError):
+                flooder.kill()
+                flooder.wait(5)
         for proc in procs[1:]:
             proc.send_signal(signal.SIGINT)
         for proc in procs[1:]:
@@ -179,6 +225,17 @@ def main() -> None:
             k = int(np.argmax(np.diff(w)))
             worst.append((round(float(w[k] - t_control), 1), i + 1, round(float(np.diff(w)[k]), 3)))
     iv = np.concatenate(intervals) * 1000.0 if intervals else np.zeros(1)
+    during = None
+    if flood_window is not None:
+        d = np.diff([t for t in times[0] if flood_window[0] <= t <= flood_window[1]]) * 1000.0
+        during = {
+            "flood": flood_report,
+            "window_s": args.flood_for,
+            "flooded_bridge_setpoints_per_s": round(float(d.size / args.flood_for), 2),
+            "p50": round(float(np.percentile(d, 50)), 2),
+            "p99": round(float(np.percentile(d, 99)), 2),
+            "max": round(float(d.max()), 2),
+        }
     mock_text = (tmp / "mock.log").read_text(errors="replace")
     lost = mock_text.count("offboard lost")
     stalls = sum(
@@ -211,6 +268,7 @@ def main() -> None:
         "largest_gap_per_vehicle_s_after_t_s": [
             {"sysid": v, "gap_s": g, "at_s": t} for t, v, g in worst
         ],
+        "interval_ms_during_flood": during,
         "bridge_event_loop_stalls_over_250ms": stalls,
         "offboard_lost_reported_by_mock": lost,
         "left_offboard_seen_on_gcs": mode_losses,
