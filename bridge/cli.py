@@ -258,6 +258,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="how long a range waits for the peers' before it is fused, simulated s "
         "(default: 0.1 s of wall time, --time-scale x 0.1, at least 0.3)",
     )
+    s = p.add_argument_group("security")
+    s.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing (docs/bridge.md, 'Signing'): FILE holds 64 hex digits (the "
+        "32-byte key) or a passphrase (key = its SHA-256, as MAVProxy does) and must not be "
+        "readable by group/others (chmod 600). Everything sent is signed; unsigned, badly "
+        "signed and replayed input is dropped and counted (scenario [security] "
+        "signing_key_file)",
+    )
     o = p.add_argument_group("output")
     o.add_argument("--log", type=Path, metavar="FILE.mcap", help="write a flight log (MCAP)")
     o.add_argument(
@@ -296,6 +307,7 @@ _SIMPLE = {
     "target_model": "target_model",
     "range_source": "range_source",
     "range_lag": "range_lag_s",
+    "signing_key": "signing_key_file",
 }
 _GUIDANCE = {"radius": "radius_m", "collision_radius": "collision_radius_m",
              "max_speed": "max_speed_m_s", "law": "law", "accel": "accel_m_s2"}  # fmt: skip

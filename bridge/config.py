@@ -19,6 +19,7 @@ from typing import Any, Literal
 
 from bridge.errors import ConfigError
 from bridge.guidance import MissionConfig
+from bridge.mavlink.signing import read_signing_key_file
 
 EndAction = Literal["hold", "land", "rtl"]
 END_ACTIONS: tuple[str, ...] = ("hold", "land", "rtl")
@@ -121,8 +122,17 @@ class BridgeConfig:
     # How long ranges wait for the peers' (team clock) before they are fused; None: 0.1 s
     # of wall time (time_scale x 0.1 s), at least 0.3 s (``fusion_lag_s``).
     range_lag_s: float | None = None
+    # MAVLink 2 signing (docs/bridge.md, "Signing"): the key file, and the 32-byte key
+    # read from it here, at the edge (never shown: repr=False).
+    signing_key_file: Path | None = None
+    signing_key: bytes | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if self.signing_key_file is not None and self.signing_key is None:
+            key = read_signing_key_file(Path(self.signing_key_file))
+            object.__setattr__(self, "signing_key", key)
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ConfigError("signing_key", f"{len(self.signing_key)} bytes", "must be 32 bytes")
         if not isinstance(self.connect, str) or not self.connect:
             raise ConfigError("connect", self.connect, "is required", "e.g. udpin:0.0.0.0:14540")
         if not -90.0 <= self.target_lat_deg <= 90.0:
@@ -269,13 +279,19 @@ def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> Br
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("scenario", str(path), f"not valid TOML: {exc}") from None
     mission = data.get("mission", {})
+    security_t = data.get("security", {})
+    _check_keys("security", security_t, {"signing_key_file"})
     peers_t = data.get("peers", {})
     bridge_t = data.get("bridge", {})
     guidance_t = data.get("guidance", {})
     vehicles = data.get("vehicles", [])
     _check_keys("mission", mission, _MISSION_KEYS)
     _check_keys("peers", peers_t, _PEER_KEYS)
-    _check_keys("bridge", bridge_t, _BRIDGE_FIELDS - {"connect", "mission", "peers"})
+    _check_keys(
+        "bridge",
+        bridge_t,
+        _BRIDGE_FIELDS - {"connect", "mission", "peers", "signing_key", "signing_key_file"},
+    )
     _check_keys("guidance", guidance_t, _GUIDANCE_FIELDS)
     if not isinstance(vehicles, list) or not vehicles:
         raise ConfigError("vehicles", vehicles, "the scenario lists no [[vehicles]]")
@@ -288,6 +304,8 @@ def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> Br
     me = vehicles[vehicle_index]
 
     kw: dict[str, Any] = {}
+    if "signing_key_file" in security_t:
+        kw["signing_key_file"] = Path(security_t["signing_key_file"])
     for key, value in bridge_t.items():
         kw[key] = Path(value) if key == "log_path" else value
     guidance_kw: dict[str, Any] = dict(guidance_t)

@@ -42,10 +42,17 @@ from bridge.frames import MissionFrame, yaw_towards_rad
 from bridge.guidance import NFStep, nf_step
 from bridge.guidance.shaping import CommandShaper
 from bridge.mavlink.autopilots import MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW, is_armed
-from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.codec import MavlinkCodec, is_signed
 from bridge.mavlink.commands import CommandSender
 from bridge.mavlink.dispatch import Dispatcher
 from bridge.mavlink.link import SerialLink, TcpLink, UdpLink, open_link, parse_url
+from bridge.mavlink.signing import (
+    LINK_ID_AUTOPILOT,
+    LINK_ID_PEERS,
+    LinkSigning,
+    RejectionReporter,
+    describe_rejections,
+)
 from bridge.offboard import (
     MAV_CMD_DO_SET_MODE,
     Observed,
@@ -114,8 +121,23 @@ class Daemon:
         self.link: UdpLink | TcpLink | SerialLink = open_link(self.spec, self._on_link_data)
         self.dispatcher = Dispatcher(cfg.log_name)
         self._rx_codecs: dict[tuple[str, int], MavlinkCodec] = {}
+        # Signing (docs/bridge.md, "Signing"): one state per link. The autopilot link
+        # takes unsigned input until the autopilot is seen signing (after SETUP_SIGNING
+        # on ArduPilot; never on PX4 v1.16, which has no signing).
+        key = cfg.signing_key
+        self.ap_signing = (
+            LinkSigning(key, LINK_ID_AUTOPILOT, time.time, accept_unsigned=True) if key else None
+        )
+        self.peer_signing = LinkSigning(key, LINK_ID_PEERS, time.time) if key else None
+        self._rejection_reports = (
+            (RejectionReporter("autopilot link"), self.ap_signing),
+            (RejectionReporter("peer network"), self.peer_signing),
+        )
+        self.autopilot_signs = False
+        self._signing_setup_at_s = -math.inf
+        self._signing_noted = False
         # Our identity towards the autopilot until we know its system id.
-        self.tx = MavlinkCodec(245, MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.tx = self._tx_codec(245)
         self.sysid: int | None = None
         self.peers = PeerTable(cfg.peer_timeout_s, obstacle_memory_s=cfg.obstacle_memory_s)
         self.exchange = PeerExchange(
@@ -126,6 +148,7 @@ class Daemon:
             cfg.peer_broadcast_addr,
             label=cfg.log_name,
             on_range=self._on_peer_range if cfg.estimate else None,
+            signing=self.peer_signing,
         )
         # Range-only tracking (bridge/tracking_io.py); None: the target is known.
         self.tracking = TrackingShell(cfg, self._wake_up) if cfg.estimate else None
@@ -181,6 +204,11 @@ class Daemon:
     def _wake_up(self) -> None:
         self._wake.set()
 
+    def _tx_codec(self, sysid: int) -> MavlinkCodec:
+        codec = MavlinkCodec(sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
+        codec.use_signing(self.ap_signing)
+        return codec
+
     def _new_machine(self) -> StartupMachine:
         return StartupMachine(
             altitude_m=self.cfg.altitude_m,
@@ -224,6 +252,7 @@ class Daemon:
         codec = self._rx_codecs.get(addr)
         if codec is None:
             codec = self._rx_codecs[addr] = MavlinkCodec(255, 0, datagram=not self.link.is_stream)
+            codec.use_signing(self.ap_signing)
         msgs = codec.parse_buffer(data)
         if self._flog is not None and self.sysid is not None:
             self._flog.mavlink(self.sysid, self.sim_time_s(), "in", data)
@@ -231,6 +260,20 @@ class Daemon:
             if self.sysid is not None and msg.get_srcSystem() != self.sysid:
                 continue
             self.dispatcher.dispatch(msg)
+            if (
+                self.ap_signing is not None
+                and not self.autopilot_signs
+                and msg.get_srcSystem() == self.sysid
+                and msg.get_srcComponent() == 1
+                and is_signed(msg)  # and so verified: a bad signature is not decoded
+            ):
+                self.autopilot_signs = True
+                self.ap_signing.accept_unsigned = False
+                self.event(
+                    "info",
+                    "signing: the autopilot signs with our key; unsigned input on the "
+                    "autopilot link is rejected from now on",
+                )
 
     def _on_heartbeat(self, msg: Any) -> None:
         if msg.get_srcComponent() != 1 or msg.type in NON_VEHICLE_TYPES:
@@ -241,7 +284,7 @@ class Daemon:
         if self.sysid is None:
             self.sysid = msg.get_srcSystem()
             self._extra["vehicle"] = f"sysid {self.sysid}"
-            self.tx = MavlinkCodec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
+            self.tx = self._tx_codec(self.sysid)
             self.peers.set_own_sysid(self.sysid)
             self.exchange.set_identity(self.sysid)
             self.sender = CommandSender(
@@ -370,13 +413,67 @@ class Daemon:
             position_at_s=self.gpi_at_s,
             rel_alt_m=self.rel_alt_m,
             ekf_flags=self.ekf_flags,
+            link_secured=self.ap_signing is None or self.autopilot_signs or self.machine.is_px4,
         )
 
     # -- send -------------------------------------------------------------------------------
-    def send_msg(self, msg: Any) -> None:
+    def send_msg(self, msg: Any, *, secret: bool = False) -> None:
+        """Send to the autopilot (signed when we have a key); ``secret``: not into the
+        flight log (SETUP_SIGNING carries the key in the clear)."""
         data = self.tx.encode(msg)
-        if self.link.send(data) and self._flog is not None and self.sysid is not None:
+        sent = self.link.send(data)
+        if sent and self._flog is not None and self.sysid is not None and not secret:
             self._flog.mavlink(self.sysid, self.sim_time_s(), "out", data)
+
+    # -- signing ----------------------------------------------------------------------------
+    def _signing_step(self, now: float) -> None:
+        """Install the key on ArduPilot (SETUP_SIGNING, once a second while disarmed and
+        not yet signing), say once what PX4 cannot do, report rejections (rate-limited)."""
+        for reporter, signing in self._rejection_reports:
+            if signing is not None:
+                text = reporter.report(signing.rejected, now)
+                if text is not None:
+                    self.event("warning", text)
+        ap = self.machine.autopilot
+        if self.ap_signing is None or ap is None or self.autopilot_signs or self.sysid is None:
+            return
+        if self.machine.is_px4:
+            if not self._signing_noted:
+                self._signing_noted = True
+                self.event(
+                    "warning",
+                    "signing: PX4 v1.16 has no MAVLink signing: the autopilot link accepts "
+                    "unsigned input; what the bridge sends is signed and the peer network "
+                    "stays signed",
+                )
+            return
+        if self.armed:
+            if not self._signing_noted:
+                self._signing_noted = True
+                self.event(
+                    "warning",
+                    "signing: the autopilot is armed and does not sign: ArduPilot refuses "
+                    "SETUP_SIGNING while armed (disarm, or install the key beforehand)",
+                )
+            return
+        if now - self._signing_setup_at_s >= 1.0:
+            if self._signing_setup_at_s == -math.inf:
+                self.event("info", "signing: sending SETUP_SIGNING to the autopilot")
+            self._signing_setup_at_s = now
+            msg = self.tx.mav.setup_signing_encode(
+                self.sysid, 1, list(self.ap_signing.state.secret_key),
+                self.ap_signing.state.timestamp,
+            )  # fmt: skip
+            self.send_msg(msg, secret=True)
+
+    def signing_summary(self) -> str | None:
+        """End-of-flight line: what each link rejected (None without signing)."""
+        if self.ap_signing is None or self.peer_signing is None:
+            return None
+        ap = describe_rejections(self.ap_signing.rejected)
+        peers = describe_rejections(self.peer_signing.rejected)
+        how = "signed" if self.autopilot_signs else "unsigned accepted"
+        return f"signing: autopilot link ({how}) rejected {ap}; peer network rejected {peers}"
 
     def _send_setpoint(self, now: float, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
         # One instant per step: a guidance setpoint carries the time it was shaped at (the
@@ -572,6 +669,7 @@ class Daemon:
                 else:
                     self.event("info", f"peer {ev.sysid} forgotten: no longer avoided")
             self._evaluate_safety(now)
+            self._signing_step(now)
             if self.commanding and not self.ending and not self.machine.done:
                 obs = self.observed()
                 for cmd in self.machine.step(now, obs):
@@ -756,6 +854,9 @@ class Daemon:
                     t.cancel()
                 await asyncio.gather(tick, peer, stopper, *self._tasks, return_exceptions=True)
         finally:
+            summary = self.signing_summary()
+            if summary is not None:
+                self.event("info", summary)
             if self.tracking is not None:
                 self.event("info", self.tracking.summary())
                 await self.tracking.close()

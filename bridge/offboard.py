@@ -98,6 +98,9 @@ class Observed:
     position_at_s: float | None = None
     rel_alt_m: float | None = None
     ekf_flags: int | None = None
+    #: False while the autopilot link should be signed and is not yet (ArduPilot before
+    #: it took SETUP_SIGNING): the machine does not change the mode or arm meanwhile
+    link_secured: bool = True
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,7 @@ class Timing:
     retry_delay_s: float = 1.0
     max_attempts: int = 5
     climb_timeout_s: float = 90.0
+    signing_wait_s: float = 30.0
 
 
 @dataclass
@@ -396,6 +400,15 @@ class StartupMachine:
 
     def _set_mode(self, now_s: float, obs: Observed) -> list[Command]:
         assert self.autopilot is not None
+        if not obs.link_secured:
+            if self._elapsed(now_s) > self.timing.signing_wait_s:
+                return self._fail(
+                    now_s,
+                    f"the autopilot did not start signing within "
+                    f"{self.timing.signing_wait_s:g} s of SETUP_SIGNING (armed? "
+                    "does this firmware support signing?)",
+                )
+            return []
         mode = self.autopilot.offboard_mode
         cmd = Command(f"mode {mode}", MAV_CMD_DO_SET_MODE, self.autopilot.set_mode_params(mode))
         out, done = self._confirmed_step(now_s, cmd, self._mode_shown(obs, mode), f"mode {mode}")

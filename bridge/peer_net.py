@@ -5,7 +5,10 @@ system id is the *vehicle's* (component 191, onboard computer), so any MAVLink t
 read the mesh. Unicast to a list of ``HOST:PORT`` and/or broadcast to
 ``BROADCAST_ADDR:PORT``; received on the ``--peer-listen`` socket and/or the broadcast
 port (bound with SO_REUSEADDR/SO_REUSEPORT so several bridges on one host can share it).
-One decoder per remote address (sequence numbers, split frames).
+One decoder per remote address (sequence numbers, split frames). With a signing key
+(``signing``) every report is signed and only genuine, fresh ones are taken: all the
+decoders share one :class:`~bridge.mavlink.signing.LinkSigning` (one replay table for
+the whole peer network, link id ``LINK_ID_PEERS``), which counts what it rejects.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any
 from bridge.config import HostPort
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.link import LinkError
+from bridge.mavlink.signing import LinkSigning
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +53,9 @@ class PeerExchange:
         broadcast_addr: str = "255.255.255.255",
         label: str = "",
         on_range: Callable[[Any], None] | None = None,
+        signing: LinkSigning | None = None,
     ) -> None:
+        self.signing = signing
         self._on_peer = on_peer
         self._on_range = on_range
         self._listen = listen
@@ -88,6 +94,7 @@ class PeerExchange:
 
     def set_identity(self, vehicle_sysid: int) -> None:
         self._tx = MavlinkCodec(vehicle_sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
+        self._tx.use_signing(self.signing)
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
         codec = self._rx.get(addr)
@@ -95,6 +102,7 @@ class PeerExchange:
             if len(self._rx) > 256:  # a noisy network must not grow this without bound
                 self._rx.clear()
             codec = self._rx[addr] = MavlinkCodec(255, 0)
+            codec.use_signing(self.signing)
         for msg in codec.parse_buffer(data):
             kind = msg.get_type()
             if kind == "GLOBAL_POSITION_INT":

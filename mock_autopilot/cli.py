@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import hashlib
 import logging
 import sys
 from collections.abc import Sequence
 from typing import Any
 
 from bridge.errors import BridgeError, ConfigError
+from bridge.mavlink.signing import parse_signing_key
 from mock_autopilot.config import MAX_VEHICLES, MockConfig
 from mock_autopilot.dynamics import PRESETS
 from mock_autopilot.errors import PortInUseError
@@ -357,16 +357,7 @@ def _target_fields(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _signing_key(text: str | None) -> bytes | None:
-    if text is None:
-        return None
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    if not text:
-        raise ConfigError("signing_key", text, "empty", "give 64 hex digits or a passphrase")
-    return hashlib.sha256(text.encode()).digest()
+    return None if text is None else parse_signing_key(text)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

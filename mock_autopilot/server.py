@@ -32,6 +32,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.signing import LinkSigning
 from mock_autopilot.clock import SimClock
 from mock_autopilot.config import MockConfig
 from mock_autopilot.errors import PortInUseError
@@ -106,7 +107,10 @@ class VehicleEndpoint:
         signing: tuple[bytes, bool] | None = None,
     ) -> None:
         self.vehicle = vehicle
-        self.signing = signing
+        #: one signing state for every peer of this vehicle (one replay table)
+        self.signing: LinkSigning | None = None
+        if signing is not None:
+            self.signing = self._link_signing(*signing)
         self.now_s = now_s
         self.default_addr = offboard_addr
         self.gcs_addr = gcs_addr
@@ -134,16 +138,36 @@ class VehicleEndpoint:
                     del self._codecs[oldest]
             v = self.vehicle.cfg
             codec = MavlinkCodec(v.sysid, v.compid, accept_mavlink1=False)
-            if self.signing is not None:
-                key, allow_unsigned = self.signing
-                codec.enable_signing(
-                    key,
-                    link_id=v.instance & 0xFF,
-                    timestamp_10us=signing_timestamp_10us(time.time()),
-                    allow_unsigned=(lambda _msg_id: True) if allow_unsigned else None,
-                )
+            codec.use_signing(self.signing)
             self._codecs[addr] = codec
         return codec
+
+    def _link_signing(self, key: bytes, accept_unsigned: bool) -> LinkSigning:
+        return LinkSigning(
+            key, self.vehicle.cfg.instance & 0xFF, time.time, accept_unsigned=accept_unsigned
+        )
+
+    def _apply_signing_setup(self) -> None:
+        """SETUP_SIGNING accepted by the core (ArduPilot personality): from now on sign
+        with that key and require it on input; an all-zero key with timestamp 0 turns
+        signing off. The outgoing timestamp starts 60 s past the one given, as
+        ArduPilot's load_signing_key does."""
+        setup, self.vehicle.signing_setup = self.vehicle.signing_setup, None
+        assert setup is not None
+        key, timestamp_10us = setup
+        if timestamp_10us == 0 and not any(key):
+            self.signing = None
+        else:
+            self.signing = self._link_signing(key, accept_unsigned=False)
+            self.signing.state.timestamp = max(
+                self.signing.state.timestamp, timestamp_10us + 60 * 100_000
+            )
+        for codec in self._codecs.values():
+            codec.use_signing(self.signing)
+        log.info(
+            "vehicle %d: SETUP_SIGNING: signing %s",
+            self.vehicle.cfg.sysid, "off" if self.signing is None else "on",
+        )  # fmt: skip
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self.rx_datagrams += 1
@@ -171,6 +195,8 @@ class VehicleEndpoint:
                 self.handler_errors += 1
                 if self.handler_errors == 1:
                     log.exception("vehicle %d: error handling %s", me.sysid, msg.get_type())
+            if self.vehicle.signing_setup is not None:
+                self._apply_signing_setup()
         if out:
             self.send(out, extra=peer)
 
@@ -284,11 +310,6 @@ class MockServer:
             # A plain sleep (<= MAX_SLEEP_S) is cheaper than waiting on the event with a
             # timeout, and still notices a stop request within 50 ms.
             await asyncio.sleep(wait)
-
-
-def signing_timestamp_10us(unix_s: float) -> int:
-    """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 00:00:00 UTC."""
-    return max(0, int((unix_s - 1420070400.0) * 1e5))
 
 
 async def run(cfg: MockConfig, ready: Callable[[MockServer], None] | None = None) -> None:

@@ -194,6 +194,8 @@ class Vehicle(CommandHandlers, GcsProtocol):
             RangeSensor(cfg.ranges, cfg.instance, now_s) if cfg.ranges is not None else None
         )
         self._outbox: list[Msg] = []
+        #: a SETUP_SIGNING accepted and not yet applied by the shell: (key, timestamp)
+        self.signing_setup: tuple[bytes, int] | None = None
         self._handlers = {
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
@@ -208,6 +210,8 @@ class Vehicle(CommandHandlers, GcsProtocol):
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
             "MISSION_COUNT": self._on_mission_upload,
         }
+        if self.p.name == "ardupilot":  # PX4 v1.16 has no signing: it ignores the message
+            self._handlers["SETUP_SIGNING"] = self._on_setup_signing
 
     # ------------------------------------------------------------------ public API
     def handle(self, msg: Msg, now_s: float) -> list[Msg]:
@@ -570,6 +574,16 @@ class Vehicle(CommandHandlers, GcsProtocol):
         self._guided_zeroed = False
         self.counters.setpoints += 1
         self._warned.clear()
+
+    def _on_setup_signing(self, msg: Msg, now_s: float) -> None:
+        # ArduPilot (GCS_Signing.cpp): refused while armed, with this STATUSTEXT and no
+        # other answer; otherwise the key (all zero with timestamp 0: off) takes effect.
+        if msg.target_system not in (0, self.cfg.sysid):
+            return
+        if self.armed:
+            self._say(SEV_CRITICAL, "ERROR: Won't setup signing when armed")
+            return
+        self.signing_setup = (bytes(msg.secret_key), int(msg.initial_timestamp))
 
     # ------------------------------------------------------------------ outbound
     def _say(self, severity: int, text: str) -> None:

@@ -21,10 +21,11 @@ Example::
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from bridge.mavlink.signing import LinkSigning
 
 __all__ = [
     "MAVLINK1_MAGIC",
@@ -35,6 +36,7 @@ __all__ = [
     "datagram_msgids",
     "frame_msgid",
     "is_mavlink2",
+    "is_signed",
     "mavlink2",
 ]
 
@@ -72,7 +74,9 @@ class MavlinkCodec:
         self.mav.robust_parsing = True
         self.accept_mavlink1 = accept_mavlink1
         self.datagram = datagram
+        self.signing: LinkSigning | None = None
         self.rx_errors = 0
+        self.rx_rejected = 0  # valid frames refused by signing (counted by kind there)
         self.rx_messages = 0
         self.rx_skipped = 0
 
@@ -109,6 +113,9 @@ class MavlinkCodec:
             self._reset_parser()
         for msg in msgs:
             kind = msg.get_type()
+            if kind == "BAD_DATA" and getattr(msg, "reason", "") == "Invalid signature":
+                self.rx_rejected += 1
+                continue
             if kind in ("BAD_DATA", "UNKNOWN") or kind.startswith("UNKNOWN_"):
                 self.rx_errors += 1
                 continue
@@ -123,39 +130,25 @@ class MavlinkCodec:
         return out
 
     def encode(self, msg: Any) -> bytes:
-        """Pack ``msg`` as a MAVLink 2 frame from our sysid/compid; advances the sequence."""
+        """Pack ``msg`` as a MAVLink 2 frame from our sysid/compid; advances the sequence.
+        Signed (with the wall-clock timestamp) when :meth:`use_signing` gave a key."""
+        if self.signing is not None:
+            self.signing.before_send()
         buf: bytes = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.mav.total_packets_sent += 1
         self.mav.total_bytes_sent += len(buf)
         return bytes(buf)
 
-    def enable_signing(
-        self,
-        secret_key: bytes,
-        *,
-        link_id: int = 0,
-        timestamp_10us: int = 0,
-        sign_outgoing: bool = True,
-        allow_unsigned: Callable[[int], bool] | None = None,
-    ) -> None:
-        """Sign outgoing frames and require valid signatures on input (MAVLink 2 signing).
-
-        ``secret_key`` is 32 bytes. ``timestamp_10us`` is the initial signing timestamp
-        in 10 us units since 2015-01-01 (pass one derived from the wall clock at the edge).
-        ``allow_unsigned(msg_id)`` may admit selected unsigned messages (e.g. RADIO_STATUS).
-        """
-        if len(secret_key) != 32:
-            raise ValueError(f"secret_key: {len(secret_key)} bytes, need 32")
-        self.mav.signing.secret_key = secret_key
-        self.mav.signing.link_id = link_id
-        self.mav.signing.timestamp = timestamp_10us
-        self.mav.signing.sign_outgoing = sign_outgoing
-        if allow_unsigned is not None:
-            cb = allow_unsigned
-            self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: cb(msg_id)
+    def use_signing(self, signing: LinkSigning | None) -> None:
+        """Sign outgoing frames and judge input with ``signing`` (shared by every codec of
+        one link: :mod:`bridge.mavlink.signing`); ``None`` turns signing off."""
+        self.signing = signing
+        if signing is None:
+            self.mav.signing = mavlink2.MAVLinkSigning()
+            vars(self.mav).pop("check_signature", None)  # pymavlink's own again
         else:
-            self.mav.signing.allow_unsigned_callback = None
+            signing.attach(self.mav)
 
     def _reset_parser(self) -> None:
         self.mav.buf = bytearray()
@@ -203,3 +196,9 @@ def is_mavlink2(msg: Any) -> bool:
     """True if ``msg`` (as decoded by a codec) arrived as a MAVLink 2 frame."""
     buf = getattr(msg, "_msgbuf", None)
     return buf is not None and len(buf) > 0 and buf[0] == MAVLINK2_MAGIC
+
+
+def is_signed(msg: Any) -> bool:
+    """True if ``msg`` arrived as a signed MAVLink 2 frame (incompat flag bit 0). A codec
+    with signing only returns signed frames whose signature it verified."""
+    return is_mavlink2(msg) and bool(msg._msgbuf[2] & 0x01)

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import time
 
 from mock_helpers import CoreSim
 
 from bridge.mavlink.autopilots import AUTOPILOTS, is_armed
 from bridge.mavlink.codec import MavlinkCodec, is_mavlink2
+from bridge.mavlink.signing import LinkSigning
 
 
 def test_round_trip_sequence_numbers_and_multi_frame_datagrams() -> None:
@@ -67,7 +69,7 @@ def test_datagram_msgids_reads_headers_of_every_frame_kind() -> None:
     assert datagram_msgids(hb) == (0,)
     assert datagram_msgids(gpi + hb + gpi) == (33, 0, 33)
     signer = MavlinkCodec(7, 1)
-    signer.enable_signing(b"k" * 32)
+    signer.use_signing(LinkSigning(b"k" * 32, 1, time.time))
     signed = signer.encode(signer.mav.heartbeat_encode(2, 12, 0, 0, 3, 3))
     assert len(signed) == len(hb) + 13 and datagram_msgids(signed) == (0,)
     m1 = v1.MAVLink(None, 7, 1).system_time_encode(1, 2).pack(v1.MAVLink(None, 7, 1))

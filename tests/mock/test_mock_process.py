@@ -15,6 +15,7 @@ import pytest
 from mock_helpers import MOCK, Client, free_base_port
 
 from bridge.mavlink.autopilots import AUTOPILOTS
+from bridge.mavlink.signing import LinkSigning
 
 PX4 = AUTOPILOTS["px4"]
 APM = AUTOPILOTS["ardupilot"]
@@ -343,7 +344,7 @@ def test_signing_signs_output_and_drops_unsigned_input(
     peer = unsigned.peer
     unsigned.close()
     signed = client_factory(base)
-    signed.codec.enable_signing(key, timestamp_10us=int((time.time() - 1420070400) * 1e5))
+    signed.codec.use_signing(LinkSigning(key, 1, time.time))
     signed.send(signed.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0), peer)
     ack = signed.wait_for("COMMAND_ACK", timeout_s=2)
     assert ack.command == 512 and ack._signed
