@@ -136,6 +136,8 @@ class Daemon:
         self.autopilot_signs = False
         self._signing_setup_at_s = -math.inf
         self._signing_noted = False
+        self._foreign_reported = 0
+        self._foreign_at_s = -math.inf
         # Our identity towards the autopilot until we know its system id.
         self.tx = self._tx_codec(245)
         self.sysid: int | None = None
@@ -260,6 +262,19 @@ class Daemon:
             if self.sysid is not None and msg.get_srcSystem() != self.sysid:
                 continue
             self.dispatcher.dispatch(msg)
+            if (
+                isinstance(self.link, UdpLink)
+                and self.spec.kind == "udpin"
+                and not self.link.locked
+                and msg.get_srcSystem() == self.sysid
+                and msg.get_srcComponent() == 1
+            ):
+                self.link.lock(addr)
+                self.event(
+                    "info",
+                    f"autopilot link: locked to {addr[0]}:{addr[1]}; datagrams from other "
+                    "addresses are ignored and counted",
+                )
             if (
                 self.ap_signing is not None
                 and not self.autopilot_signs
@@ -428,12 +443,21 @@ class Daemon:
     # -- signing ----------------------------------------------------------------------------
     def _signing_step(self, now: float) -> None:
         """Install the key on ArduPilot (SETUP_SIGNING, once a second while disarmed and
-        not yet signing), say once what PX4 cannot do, report rejections (rate-limited)."""
+        not yet signing), say once what PX4 cannot do, report rejected input and foreign
+        datagrams (the first at once, then at most every 10 s)."""
         for reporter, signing in self._rejection_reports:
             if signing is not None:
                 text = reporter.report(signing.rejected, now)
                 if text is not None:
                     self.event("warning", text)
+        foreign = getattr(self.link, "foreign_datagrams", 0)
+        if foreign > self._foreign_reported and now - self._foreign_at_s >= 10.0:
+            self.event(
+                "warning",
+                f"autopilot link: {foreign - self._foreign_reported} datagrams from other "
+                f"addresses ignored (total {foreign})",
+            )
+            self._foreign_reported, self._foreign_at_s = foreign, now
         ap = self.machine.autopilot
         if self.ap_signing is None or ap is None or self.autopilot_signs or self.sysid is None:
             return
@@ -465,6 +489,13 @@ class Daemon:
                 self.ap_signing.state.timestamp,
             )  # fmt: skip
             self.send_msg(msg, secret=True)
+
+    def foreign_summary(self) -> str | None:
+        """End-of-flight line when a locked udpin link ignored other senders."""
+        n = getattr(self.link, "foreign_datagrams", 0)
+        if not n:
+            return None
+        return f"autopilot link: ignored {n} datagrams from addresses other than the autopilot"
 
     def signing_summary(self) -> str | None:
         """End-of-flight line: what each link rejected (None without signing)."""
@@ -854,9 +885,9 @@ class Daemon:
                     t.cancel()
                 await asyncio.gather(tick, peer, stopper, *self._tasks, return_exceptions=True)
         finally:
-            summary = self.signing_summary()
-            if summary is not None:
-                self.event("info", summary)
+            for summary in (self.signing_summary(), self.foreign_summary()):
+                if summary is not None:
+                    self.event("info", summary)
             if self.tracking is not None:
                 self.event("info", self.tracking.summary())
                 await self.tracking.close()

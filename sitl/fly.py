@@ -13,6 +13,8 @@ import argparse
 import asyncio
 import contextlib
 import json
+import os
+import secrets
 import signal
 import socket
 import sys
@@ -44,7 +46,7 @@ from mock_autopilot.dynamics import PRESETS
 from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
 from sitl.fly_estimate import RangeSimulator, Tee, estimate_from_args, with_estimate
 from sitl.gcs import GcsProtocol, tcp_feed
-from sitl.plan import FlightPlan, Ports, plan_flight
+from sitl.plan import FlightPlan, Ports, Signing, plan_flight
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 from sitl.scenario import SIMULATORS, Scenario, load_scenario
 from sitl.supervisor import Supervisor, stderr_echo
@@ -83,6 +85,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     p.add_argument("--verbose", action="store_true", help="echo every process's output")
+    p.add_argument(
+        "--signing",
+        action="store_true",
+        help="MAVLink 2 signing: a fresh random key per run (RUN.d/signing.key, mode 600) "
+        "for every bridge and the mock; real ArduPilot gets it from its bridge "
+        "(SETUP_SIGNING); PX4 v1.16 has no signing (docs/bridge.md, 'Signing')",
+    )
     e = p.add_argument_group("range-only tracking (docs/sitl.md, 'Flying on the estimate')")
     e.add_argument(
         "--estimate",
@@ -388,6 +397,17 @@ def plan_autopilots(
     return ports, firmware
 
 
+def make_signing_key(run_dir: Path) -> Signing:
+    """A new random 32-byte key in ``run_dir/signing.key``, created with mode 600."""
+    path = run_dir / "signing.key"
+    path.unlink(missing_ok=True)
+    key_hex = secrets.token_hex(32)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(key_hex + "\n")
+    return Signing(path, key_hex)
+
+
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     scenario = load_scenario(args.scenario).with_overrides(
         vehicles=args.vehicles,
@@ -419,9 +439,10 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         range_ports: list[int] = []
         if est is not None:
             scenario, range_ports = with_estimate(scenario, est, cfg, bool(firmware))
+        signing = make_signing_key(run_dir.resolve()) if getattr(args, "signing", False) else None
         plan = plan_flight(
             scenario, ports, run_dir.resolve(), start_unix_ns, args.strict_timeouts, firmware,
-            range_ports=range_ports,
+            range_ports=range_ports, signing=signing,
         )  # fmt: skip
         plan.scenario_path.write_text(plan.scenario_toml)
         # The bridges' own reader validates the mission tables: fail here, with the key

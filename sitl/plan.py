@@ -37,6 +37,15 @@ class Ports:
 
 
 @dataclass(frozen=True)
+class Signing:
+    """One flight's MAVLink 2 signing key: the file the bridges read (mode 600) and the
+    same key as hex for the mock, which takes it as text."""
+
+    key_file: Path
+    key_hex: str = field(repr=False)
+
+
+@dataclass(frozen=True)
 class ProcessSpec:
     """One OS process of the flight."""
 
@@ -117,8 +126,10 @@ def bridge_scenario(
     run_dir: Path,
     connects: Sequence[str] | None = None,
     range_ports: Sequence[int] = (),
+    signing: Signing | None = None,
 ) -> dict[str, Any]:
-    """The resolved scenario the bridges read: the mission tables plus [[vehicles]].
+    """The resolved scenario the bridges read: the mission tables plus [[vehicles]]
+    (and [security] with the key file when ``signing``).
 
     ``connects``: each bridge's autopilot URL (default: the mock's ports)."""
     if connects is None:
@@ -138,6 +149,8 @@ def bridge_scenario(
         table = getattr(scenario, key)
         if table:
             doc[key] = dict(table)
+    if signing is not None:
+        doc["security"] = {"signing_key_file": str(signing.key_file)}
     doc["vehicles"] = vehicles
     return doc
 
@@ -150,6 +163,7 @@ def plan_flight(
     strict_timeouts: bool = False,
     firmware: Sequence[FirmwareVehicle] = (),
     range_ports: Sequence[int] = (),
+    signing: Signing | None = None,
 ) -> FlightPlan:
     """Process specs for the autopilots and one nf-bridge per vehicle.
 
@@ -157,7 +171,9 @@ def plan_flight(
     per vehicle, planned by ``sitl.firmware``), whose URLs the bridges connect to.
     Above real time the watchdogs are scaled (``watchdog_args``) unless
     ``strict_timeouts`` (a real PX4 scales its own, from PX4_SIM_SPEED_FACTOR); the
-    scenario's own ``extra_args`` (mock only) come last and win.
+    scenario's own ``extra_args`` (mock only) come last and win. ``signing``: every
+    bridge signs with that key, and so does the mock (real ArduPilot gets it from its
+    bridge, SETUP_SIGNING; PX4 v1.16 has no signing).
     """
     sim = scenario.sim
     mock_wd, bridge_wd = ((), ()) if strict_timeouts else watchdog_args(sim.personality, sim.speed)
@@ -175,6 +191,7 @@ def plan_flight(
         *(("--tau-s", f"{sim.tau_s:g}") if sim.tau_s is not None else ()),
         "--seed", str(sim.seed),
         "--bind-host", "127.0.0.1",
+        *(("--signing-key", signing.key_hex) if signing is not None else ()),
         *mock_wd,
         *sim.extra_args,
     )  # fmt: skip
@@ -185,7 +202,7 @@ def plan_flight(
         autopilots = (ProcessSpec(name="mock", argv=mock_argv),)
         connects = None
     scenario_path = run_dir / "scenario.toml"
-    doc = bridge_scenario(scenario, ports, run_dir, connects, range_ports)
+    doc = bridge_scenario(scenario, ports, run_dir, connects, range_ports, signing)
     bridges = tuple(
         ProcessSpec(
             name=f"bridge{i}",

@@ -3,6 +3,10 @@
 ``udpin:HOST:PORT``
     Bind and listen; replies go to whoever sent the last datagram (the autopilot). This is
     how PX4 SITL and the mock are reached: they send to the port, we answer the source.
+    Once the daemon has heard the autopilot it calls :meth:`UdpLink.lock`: from then on
+    only that address is heard and answered; datagrams from any other source are dropped
+    unread and counted (``foreign_datagrams``), so another local program cannot take
+    the replies away or pose as the autopilot.
 ``udpout:HOST:PORT``
     Send to a fixed address from an ephemeral port; the far end learns us from our first
     datagram (the daemon sends a HEARTBEAT every second).
@@ -126,6 +130,13 @@ class UdpLink:
             (spec.host, spec.port) if spec.kind == "udpout" else None
         )
         self.local_port: int | None = None
+        self.locked = False
+        self.foreign_datagrams = 0
+
+    def lock(self, addr: tuple[str, int]) -> None:
+        """Hear and answer only ``addr`` from now on (``udpin``; ``udpout`` is fixed)."""
+        self.remote = addr
+        self.locked = True
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
@@ -144,6 +155,9 @@ class UdpLink:
         self.local_port = int(transport.get_extra_info("sockname")[1])
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.locked and addr != self.remote:
+            self.foreign_datagrams += 1
+            return
         if self.spec.kind == "udpin":
             self.remote = addr
         self._on_data(data, addr)

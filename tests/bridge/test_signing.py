@@ -163,7 +163,7 @@ def test_outgoing_timestamp_follows_the_wall_clock() -> None:
     clock.t += 100.0  # a sender up for long still looks current to a new receiver
     _gpi(tx)
     assert tx.signing.state.timestamp >= first + 100 * 100_000
-    late_link, late_rx = _receiver(Clock(clock.t))
+    _, late_rx = _receiver(Clock(clock.t))
     assert len(late_rx.parse_buffer(_gpi(tx))) == 1
 
 

@@ -106,3 +106,23 @@ def test_int_params_are_c_cast() -> None:
     t_last = sim.vehicle.setpoint.received_s
     sim.run(t_last + 1.6)
     assert sim.vehicle.state.vn_m_s == 0.0
+
+
+def test_setup_signing_refused_while_armed_taken_while_disarmed() -> None:
+    """As ArduPilot's GCS_Signing.cpp: no ACK either way; armed -> STATUSTEXT only."""
+    sim = CoreSim("ardupilot")
+    sim.run(6.0)
+    key = list(range(32))
+    assert sim.command(ARM, 1).result == ACCEPTED
+    assert sim.send(sim.mav.setup_signing_encode(1, 1, key, 123)) != []
+    assert sim.vehicle.signing_setup is None
+    assert "ERROR: Won't setup signing when armed" in sim.texts()
+    assert sim.command(ARM, 0).result == ACCEPTED
+    assert sim.send(sim.mav.setup_signing_encode(1, 1, key, 123)) == []
+    assert sim.vehicle.signing_setup == (bytes(key), 123)
+
+
+def test_px4_ignores_setup_signing() -> None:
+    sim = CoreSim("px4")
+    assert sim.send(sim.mav.setup_signing_encode(1, 1, list(range(32)), 123)) == []
+    assert sim.vehicle.signing_setup is None

@@ -15,7 +15,7 @@ import pytest
 from mock_helpers import MOCK, Client, free_base_port
 
 from bridge.mavlink.autopilots import AUTOPILOTS
-from bridge.mavlink.signing import LinkSigning
+from bridge.mavlink.signing import LinkSigning, signing_timestamp_10us
 
 PX4 = AUTOPILOTS["px4"]
 APM = AUTOPILOTS["ardupilot"]
@@ -348,3 +348,26 @@ def test_signing_signs_output_and_drops_unsigned_input(
     signed.send(signed.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0), peer)
     ack = signed.wait_for("COMMAND_ACK", timeout_s=2)
     assert ack.command == 512 and ack._signed
+
+
+def test_ardupilot_setup_signing_then_only_signed_input(
+    mock_process: Any, client_factory: Any
+) -> None:
+    base = free_base_port(1)
+    mock_process("--base-port", str(base), "--gcs-port", "0", "--personality", "ardupilot")
+    key = bytes(range(32))
+    client = client_factory(base)
+    assert not client.wait_for("HEARTBEAT", timeout_s=10)._msgbuf[2] & 1
+    ts = signing_timestamp_10us(time.time())
+    client.send(client.mav.setup_signing_encode(1, 1, list(key), ts))
+    client.wait_for("HEARTBEAT", lambda m: m._msgbuf[2] & 1, timeout_s=2)  # now signed
+    client.send(client.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+    assert [m for m in client.poll(0.5) if m.get_type() == "COMMAND_ACK"] == []
+    peer = client.peer
+    client.close()
+    signed = client_factory(base)
+    link = LinkSigning(key, 1, time.time)
+    signed.codec.use_signing(link)
+    signed.send(signed.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0), peer)
+    ack = signed.wait_for("COMMAND_ACK", timeout_s=2)  # decoded only if signed with the key
+    assert ack.command == 512 and ack._signed and link.rejected == dict.fromkeys(link.rejected, 0)
