@@ -43,6 +43,46 @@ def test_udpin_answers_whoever_spoke_last() -> None:
     asyncio.run(go())
 
 
+def test_locked_udpin_ignores_and_counts_other_senders() -> None:
+    async def go() -> None:
+        got: list[tuple[str, int]] = []
+        link = UdpLink(parse_url("udpin:127.0.0.1:0"), lambda _d, a: got.append(a))
+        await link.start()
+        loop = asyncio.get_running_loop()
+        replies: dict[str, list[bytes]] = {"autopilot": [], "intruder": []}
+
+        def peer(name: str) -> type[asyncio.DatagramProtocol]:
+            class Peer(asyncio.DatagramProtocol):
+                def datagram_received(self, data: bytes, addr: object) -> None:
+                    replies[name].append(data)
+
+            return Peer
+
+        ap, _ = await loop.create_datagram_endpoint(peer("autopilot"), local_addr=("127.0.0.1", 0))
+        bad, _ = await loop.create_datagram_endpoint(peer("intruder"), local_addr=("127.0.0.1", 0))
+        dest = ("127.0.0.1", link.local_port)
+        ap.sendto(heartbeat(MavlinkCodec(1, 1)), dest)
+        async with asyncio.timeout(2):
+            while not got:
+                await asyncio.sleep(0.01)
+        link.lock(got[0])
+        for _ in range(3):
+            bad.sendto(heartbeat(MavlinkCodec(1, 1)), dest)
+        async with asyncio.timeout(2):
+            while link.foreign_datagrams < 3:
+                await asyncio.sleep(0.01)
+        assert link.send(b"reply") and len(got) == 1
+        async with asyncio.timeout(2):
+            while not replies["autopilot"]:
+                await asyncio.sleep(0.01)
+        assert replies["intruder"] == []
+        for t in (ap, bad):
+            t.close()
+        await link.close()
+
+    asyncio.run(go())
+
+
 def test_tcp_reconnects_after_the_server_drops_it() -> None:
     async def go() -> None:
         connections = 0
