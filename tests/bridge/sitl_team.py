@@ -156,7 +156,7 @@ class SitlTeam:
             ports = {v.sysid: parse_url(v.judge).port for v in self.vehicles if v.judge}
             self.watcher = TcpWatcher(ports)
 
-    def bridge_argv(self, i: int, *extra: str) -> list[str]:
+    def bridge_argv(self, i: int, *extra: str, connect: str | None = None) -> list[str]:
         m = self.mission
         peers: list[str] = []
         for k in range(self.n):
@@ -164,7 +164,7 @@ class SitlTeam:
         _, wd = watchdog_args(self.sim, self.speed)
         return [
             str(BIN / "nf-bridge"),
-            "--connect", self.vehicles[i].connect,
+            "--connect", connect or self.vehicles[i].connect,
             "--target", f"{m.target_lat_deg},{m.target_lon_deg}",
             "--radius", str(m.radius_m), "--altitude", str(m.altitude_m),
             "--collision-radius", str(m.collision_radius_m), "--max-speed", str(m.max_speed_m_s),
@@ -172,9 +172,13 @@ class SitlTeam:
             "--time-scale", f"{self.speed:g}", *wd, "--vehicle", str(i), "-v", *extra,
         ]  # fmt: skip
 
-    def start_bridge(self, i: int, *extra: str) -> None:
+    def start_bridge(self, i: int, *extra: str, connect: str | None = None) -> None:
+        """nf-bridge for vehicle ``i``, on ``connect`` (default: the vehicle's SERIAL0 or
+        PX4 onboard link)."""
         self.procs[f"bridge{i}"] = subprocess.Popen(
-            self.bridge_argv(i, *extra), stdout=self._out(f"bridge{i}"), stderr=subprocess.STDOUT
+            self.bridge_argv(i, *extra, connect=connect),
+            stdout=self._out(f"bridge{i}"),
+            stderr=subprocess.STDOUT,
         )
 
     def mode(self, i: int) -> str | None:
