@@ -135,7 +135,7 @@ class Daemon:
         )
         self.autopilot_signs = False
         self._signing_setup_at_s = -math.inf
-        self._signing_noted = False
+        self._no_signing = False  # the autopilot cannot take the key (PX4; armed ArduPilot)
         self._foreign_reported = 0
         self._foreign_at_s = -math.inf
         # Our identity towards the autopilot until we know its system id.
@@ -428,7 +428,7 @@ class Daemon:
             position_at_s=self.gpi_at_s,
             rel_alt_m=self.rel_alt_m,
             ekf_flags=self.ekf_flags,
-            link_secured=self.ap_signing is None or self.autopilot_signs or self.machine.is_px4,
+            link_secured=self.ap_signing is None or self.autopilot_signs or self._no_signing,
         )
 
     # -- send -------------------------------------------------------------------------------
@@ -462,8 +462,8 @@ class Daemon:
         if self.ap_signing is None or ap is None or self.autopilot_signs or self.sysid is None:
             return
         if self.machine.is_px4:
-            if not self._signing_noted:
-                self._signing_noted = True
+            if not self._no_signing:
+                self._no_signing = True
                 self.event(
                     "warning",
                     "signing: PX4 v1.16 has no MAVLink signing: the autopilot link accepts "
@@ -472,12 +472,13 @@ class Daemon:
                 )
             return
         if self.armed:
-            if not self._signing_noted:
-                self._signing_noted = True
+            if not self._no_signing:
+                self._no_signing = True
                 self.event(
                     "warning",
                     "signing: the autopilot is armed and does not sign: ArduPilot refuses "
-                    "SETUP_SIGNING while armed (disarm, or install the key beforehand)",
+                    "SETUP_SIGNING while armed (disarm, or install the key beforehand); "
+                    "the autopilot link accepts unsigned input",
                 )
             return
         if now - self._signing_setup_at_s >= 1.0:

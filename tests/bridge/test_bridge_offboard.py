@@ -269,3 +269,25 @@ def test_ekf_never_ready_fails() -> None:
     for _ in range(120):
         s.step()
     assert s.m.phase is Phase.FAILED and "EKF_STATUS_REPORT" in (s.m.failure or "")
+
+
+def test_mode_change_waits_for_the_signed_link() -> None:
+    """With a key the bridge changes the mode only once the autopilot signs (ArduPilot
+    after SETUP_SIGNING); not signing within signing_wait_s fails the start-up."""
+    for secured_at_s in (2.0, None):
+        s = Sim(AP.mav_autopilot)
+        s.run_streams()
+        s.obs = replace(s.obs, position_at_s=s.t + 0.1, rel_alt_m=0.0,
+                        ekf_flags=EKF_POS_HORIZ_ABS, link_secured=False)  # fmt: skip
+        t0 = s.t
+        while s.m.phase is not Phase.FAILED and s.t < t0 + 40:
+            if secured_at_s is not None and s.t >= t0 + secured_at_s:
+                s.obs = replace(s.obs, link_secured=True)
+            out = s.step()
+            if out:
+                assert out[0].command == MAV_CMD_DO_SET_MODE and s.obs.link_secured
+                break
+        if secured_at_s is None:
+            assert s.m.phase is Phase.FAILED and "did not start signing" in (s.m.failure or "")
+        else:
+            assert s.m.phase is Phase.SET_MODE and s.t >= t0 + secured_at_s
