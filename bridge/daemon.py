@@ -262,33 +262,27 @@ class Daemon:
             if self.sysid is not None and msg.get_srcSystem() != self.sysid:
                 continue
             self.dispatcher.dispatch(msg)
-            if (
-                isinstance(self.link, UdpLink)
-                and self.spec.kind == "udpin"
-                and not self.link.locked
-                and msg.get_srcSystem() == self.sysid
-                and msg.get_srcComponent() == 1
-            ):
-                self.link.lock(addr)
-                self.event(
-                    "info",
-                    f"autopilot link: locked to {addr[0]}:{addr[1]}; datagrams from other "
-                    "addresses are ignored and counted",
-                )
-            if (
-                self.ap_signing is not None
-                and not self.autopilot_signs
-                and msg.get_srcSystem() == self.sysid
-                and msg.get_srcComponent() == 1
-                and is_signed(msg)  # and so verified: a bad signature is not decoded
-            ):
-                self.autopilot_signs = True
-                self.ap_signing.accept_unsigned = False
-                self.event(
-                    "info",
-                    "signing: the autopilot signs with our key; unsigned input on the "
-                    "autopilot link is rejected from now on",
-                )
+            if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == 1:
+                self._heard_autopilot(msg, addr)
+
+    def _heard_autopilot(self, msg: Any, addr: tuple[str, int]) -> None:
+        """A frame of the autopilot itself: lock a udpin link to its address; with a key,
+        a signed one (verified, or it would not have been decoded) proves it signs."""
+        if isinstance(self.link, UdpLink) and self.spec.kind == "udpin" and not self.link.locked:
+            self.link.lock(addr)
+            self.event(
+                "info",
+                f"autopilot link: locked to {addr[0]}:{addr[1]}; datagrams from other "
+                "addresses are ignored and counted",
+            )
+        if self.ap_signing is not None and not self.autopilot_signs and is_signed(msg):
+            self.autopilot_signs = True
+            self.ap_signing.accept_unsigned = False
+            self.event(
+                "info",
+                "signing: the autopilot signs with our key; unsigned input on the "
+                "autopilot link is rejected from now on",
+            )
 
     def _on_heartbeat(self, msg: Any) -> None:
         if msg.get_srcComponent() != 1 or msg.type in NON_VEHICLE_TYPES:
