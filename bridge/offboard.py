@@ -17,6 +17,10 @@ ArduPilot Copter
     (GUIDED before the EKF is ready leaves takeoff failing; arming before it can be
     accepted while takeoff is refused.)
 
+With a signing key (``Observed.link_secured`` False until the autopilot signs), the mode
+change waits for the signed link, ``signing_wait_s`` at most (ArduPilot takes the key
+with SETUP_SIGNING, which the daemon sends; PX4 v1.16 cannot, and is not waited for).
+
 An ACK is never taken as proof: a mode or arming change counts once HEARTBEAT shows it.
 ACCEPTED but not confirmed within ``confirm_timeout_s`` -> the command is sent again; a
 refusal (any other MAV_RESULT) or no ACK at all -> sent again after ``retry_delay_s``; after

@@ -451,7 +451,10 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         if args.dry_run:
             print(f"# the bridges read {plan.scenario_path} (written); run each line:", file=out)
             for spec in plan.processes:
-                print(spec.shell(), file=out)
+                line = spec.shell()
+                if signing is not None:  # the key stays in its file, out of the terminal
+                    line = line.replace(signing.key_hex, f'"$(cat {signing.key_file})"')
+                print(line, file=out)
             return 0
         lat0, lon0 = (float(v) for v in truth_lat_lon)
         origin = scenario.mission.get("origin")

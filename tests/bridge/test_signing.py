@@ -192,3 +192,23 @@ def test_rejection_reports_are_rate_limited() -> None:
     later = r.report(counts, 11.0)
     assert later is not None and "499 unsigned" in later and "total 500 unsigned" in later
     assert r.report(counts, 30.0) is None  # nothing new
+
+
+def test_scenario_security_table(tmp_path: Path) -> None:
+    from bridge.config import config_from_scenario
+
+    key = tmp_path / "team.key"
+    key.write_text("ab" * 32)
+    key.chmod(0o600)
+    body = '[mission]\ntarget = [47.3, 8.5]\n[[vehicles]]\nconnect = "udpin:127.0.0.1:0"\n'
+    ok = tmp_path / "ok.toml"
+    ok.write_text(f'[security]\nsigning_key_file = "{key}"\n{body}')
+    cfg = config_from_scenario(ok, 0)
+    assert cfg.signing_key == bytes([0xAB] * 32) and "ab" * 8 not in repr(cfg)
+    typo = tmp_path / "typo.toml"
+    typo.write_text(f'[security]\nsigning_key = "{key}"\n{body}')
+    with pytest.raises(ConfigError, match=r"security\.signing_key"):
+        config_from_scenario(typo, 0)
+    key.chmod(0o644)
+    with pytest.raises(ConfigError, match="chmod 600"):
+        config_from_scenario(ok, 0)

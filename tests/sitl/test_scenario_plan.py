@@ -12,6 +12,7 @@ from bridge.config import config_from_scenario
 from bridge.errors import ConfigError
 from bridge.frames import MissionFrame
 from bridge.teamview import FlightTracker
+from sitl.fly import make_signing_key
 from sitl.plan import Ports, plan_flight
 from sitl.scenario import load_scenario, parse_scenario
 
@@ -148,3 +149,24 @@ def test_the_vehicle_model_reaches_the_mock(tmp_path: Path) -> None:
     argv = plan_flight(s, ports, tmp_path, 1).mock.argv
     assert argv[argv.index("--dynamics") + 1] == "px4-sih"
     assert argv[argv.index("--tau-s") + 1] == "0.3"
+
+
+def test_signing_plan_gives_every_bridge_and_the_mock_one_fresh_key(tmp_path: Path) -> None:
+    first = make_signing_key(tmp_path)
+    signing = make_signing_key(tmp_path)
+    assert signing.key_hex != first.key_hex  # fresh per run
+    assert signing.key_file.stat().st_mode & 0o777 == 0o600
+    assert signing.key_file.read_text().strip() == signing.key_hex
+    assert len(bytes.fromhex(signing.key_hex)) == 32
+    s = load_scenario(None).with_overrides(vehicles=2)
+    ports = Ports(base=30000, gcs=31000, peer_base=31500)
+    plan = plan_flight(s, ports, tmp_path, 1, signing=signing)
+    mock = plan.mock.argv
+    assert mock[mock.index("--signing-key") + 1] == signing.key_hex
+    plan.scenario_path.write_text(plan.scenario_toml)
+    for i in range(2):
+        cfg = config_from_scenario(plan.scenario_path, i)
+        assert cfg.signing_key == bytes.fromhex(signing.key_hex)
+        assert signing.key_hex not in repr(cfg)
+    unsigned = plan_flight(s, ports, tmp_path, 1)
+    assert "--signing-key" not in unsigned.mock.argv and "security" not in unsigned.scenario_toml
