@@ -51,7 +51,7 @@ from bridge.mavlink.signing import (
     LINK_ID_PEERS,
     LinkSigning,
     RejectionReporter,
-    describe_rejections,
+    summary_line,
 )
 from bridge.offboard import (
     MAV_CMD_DO_SET_MODE,
@@ -496,10 +496,7 @@ class Daemon:
         """End-of-flight line: what each link rejected (None without signing)."""
         if self.ap_signing is None or self.peer_signing is None:
             return None
-        ap = describe_rejections(self.ap_signing.rejected)
-        peers = describe_rejections(self.peer_signing.rejected)
-        how = "signed" if self.autopilot_signs else "unsigned accepted"
-        return f"signing: autopilot link ({how}) rejected {ap}; peer network rejected {peers}"
+        return summary_line(self.ap_signing, self.peer_signing, self.autopilot_signs)
 
     def _send_setpoint(self, now: float, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
         # One instant per step: a guidance setpoint carries the time it was shaped at (the

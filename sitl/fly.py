@@ -41,6 +41,7 @@ from bridge.flightlog.reader import read_log
 from bridge.flightlog.writer import FlightLogWriter
 from bridge.frames import MissionFrame
 from bridge.mavlink.link import parse_url
+from bridge.mavlink.signing import parse_summary_line
 from bridge.teamview import FlightTracker, Status
 from mock_autopilot.dynamics import PRESETS
 from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
@@ -330,7 +331,26 @@ def summarize_flight(
         if outcome.wall_time_s > 0
         else None,
     }
+    rejected = signing_rejections(flight_log)
+    if rejected is not None:
+        summary["signing_rejected"] = rejected
     return summary
+
+
+def signing_rejections(flight_log: Any) -> dict[str, dict[str, int]] | None:
+    """The bridges' end-of-flight signing lines summed over the team: rejected input per
+    link (``autopilot``, ``peers``) and kind; None when the flight was not signed."""
+    total: dict[str, dict[str, int]] | None = None
+    for msg in flight_log.topic("/events"):
+        counts = parse_summary_line(str(msg.data.get("message", "")))
+        if counts is None:
+            continue
+        if total is None:
+            total = {link: dict.fromkeys(kinds, 0) for link, kinds in counts.items()}
+        for link, kinds in counts.items():
+            for kind, n in kinds.items():
+                total[link][kind] += n
+    return total
 
 
 def print_summary(summary: dict[str, Any], out: TextIO) -> None:
@@ -360,6 +380,15 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
             -2,
             f"  command latency p50 {lat['p50_s']:.2f} s, p99 {lat['p99_s']:.2f} s, "
             f"max {lat['max_s']:.2f} s (simulated)",
+        )
+    rejected = summary.get("signing_rejected")
+    if rejected is not None:
+        lines.insert(
+            -2,
+            "  signing: rejected (unsigned / bad signature / replayed) on the autopilot "
+            "links {} / {} / {}, on the peer network {} / {} / {}".format(
+                *rejected["autopilot"].values(), *rejected["peers"].values()
+            ),
         )
     if summary.get("kept_up") is False:
         lines.append(

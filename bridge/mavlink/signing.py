@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import re
 import stat
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -51,8 +52,10 @@ __all__ = [
     "LinkSigning",
     "RejectionReporter",
     "parse_signing_key",
+    "parse_summary_line",
     "read_signing_key_file",
     "signing_timestamp_10us",
+    "summary_line",
 ]
 
 #: 2015-01-01 00:00:00 UTC, the origin of MAVLink 2 signing timestamps.
@@ -196,6 +199,35 @@ def describe_rejections(counts: Mapping[str, int]) -> str:
     """``3 unsigned, 0 bad signature, 2 replayed``."""
     names = {"unsigned": "unsigned", "bad_signature": "bad signature", "replay": "replayed"}
     return ", ".join(f"{counts.get(k, 0)} {names[k]}" for k in REJECT_KINDS)
+
+
+def summary_line(autopilot: LinkSigning, peers: LinkSigning, autopilot_signs: bool) -> str:
+    """The bridge's end-of-flight line (an event in its flight log; :func:`parse_summary_line`
+    reads it back)."""
+    how = "signed" if autopilot_signs else "unsigned accepted"
+    return (
+        f"signing: autopilot link ({how}) rejected {describe_rejections(autopilot.rejected)}; "
+        f"peer network rejected {describe_rejections(peers.rejected)}"
+    )
+
+
+_COUNTS = r"(\d+) unsigned, (\d+) bad signature, (\d+) replayed"
+_SUMMARY = re.compile(
+    rf"signing: autopilot link \(([^)]*)\) rejected {_COUNTS}; peer network rejected {_COUNTS}"
+)
+
+
+def parse_summary_line(text: str) -> dict[str, dict[str, int]] | None:
+    """``{"autopilot": {kind: n}, "peers": {kind: n}}`` from :func:`summary_line`'s text,
+    or None if ``text`` is not one."""
+    m = _SUMMARY.search(text)
+    if m is None:
+        return None
+    n = [int(g) for g in m.groups()[1:]]
+    return {
+        "autopilot": dict(zip(REJECT_KINDS, n[:3], strict=True)),
+        "peers": dict(zip(REJECT_KINDS, n[3:], strict=True)),
+    }
 
 
 class RejectionReporter:

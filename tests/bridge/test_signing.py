@@ -212,3 +212,16 @@ def test_scenario_security_table(tmp_path: Path) -> None:
     key.chmod(0o644)
     with pytest.raises(ConfigError, match="chmod 600"):
         config_from_scenario(ok, 0)
+
+
+def test_summary_line_reads_back() -> None:
+    from bridge.mavlink.signing import parse_summary_line, summary_line
+
+    ap, peers = LinkSigning(KEY, 1, Clock()), LinkSigning(KEY, 2, Clock())
+    ap.rejected["unsigned"], peers.rejected["replay"], peers.rejected["bad_signature"] = 3, 30, 2
+    line = summary_line(ap, peers, autopilot_signs=True)
+    assert parse_summary_line(f"[sysid 1] {line}") == {
+        "autopilot": {"unsigned": 3, "bad_signature": 0, "replay": 0},
+        "peers": {"unsigned": 0, "bad_signature": 2, "replay": 30},
+    }
+    assert parse_summary_line("peer 2 joined: team of 3") is None
