@@ -17,6 +17,10 @@ ArduPilot Copter
     (GUIDED before the EKF is ready leaves takeoff failing; arming before it can be
     accepted while takeoff is refused.)
 
+With a signing key (``Observed.link_secured`` False until the autopilot signs), the mode
+change waits for the signed link, ``signing_wait_s`` at most (ArduPilot takes the key
+with SETUP_SIGNING, which the daemon sends; PX4 v1.16 cannot, and is not waited for).
+
 An ACK is never taken as proof: a mode or arming change counts once HEARTBEAT shows it.
 ACCEPTED but not confirmed within ``confirm_timeout_s`` -> the command is sent again; a
 refusal (any other MAV_RESULT) or no ACK at all -> sent again after ``retry_delay_s``; after
@@ -98,6 +102,9 @@ class Observed:
     position_at_s: float | None = None
     rel_alt_m: float | None = None
     ekf_flags: int | None = None
+    #: False while the autopilot link should be signed and is not yet (ArduPilot before
+    #: it took SETUP_SIGNING): the machine does not change the mode or arm meanwhile
+    link_secured: bool = True
 
 
 @dataclass(frozen=True)
@@ -122,6 +129,7 @@ class Timing:
     retry_delay_s: float = 1.0
     max_attempts: int = 5
     climb_timeout_s: float = 90.0
+    signing_wait_s: float = 30.0
 
 
 @dataclass
@@ -396,6 +404,15 @@ class StartupMachine:
 
     def _set_mode(self, now_s: float, obs: Observed) -> list[Command]:
         assert self.autopilot is not None
+        if not obs.link_secured:
+            if self._elapsed(now_s) > self.timing.signing_wait_s:
+                return self._fail(
+                    now_s,
+                    f"the autopilot did not start signing within "
+                    f"{self.timing.signing_wait_s:g} s of SETUP_SIGNING (armed? "
+                    "does this firmware support signing?)",
+                )
+            return []
         mode = self.autopilot.offboard_mode
         cmd = Command(f"mode {mode}", MAV_CMD_DO_SET_MODE, self.autopilot.set_mode_params(mode))
         out, done = self._confirmed_step(now_s, cmd, self._mode_shown(obs, mode), f"mode {mode}")

@@ -13,6 +13,8 @@ import argparse
 import asyncio
 import contextlib
 import json
+import os
+import secrets
 import signal
 import socket
 import sys
@@ -39,12 +41,13 @@ from bridge.flightlog.reader import read_log
 from bridge.flightlog.writer import FlightLogWriter
 from bridge.frames import MissionFrame
 from bridge.mavlink.link import parse_url
+from bridge.mavlink.signing import parse_summary_line
 from bridge.teamview import FlightTracker, Status
 from mock_autopilot.dynamics import PRESETS
 from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
 from sitl.fly_estimate import RangeSimulator, Tee, estimate_from_args, with_estimate
 from sitl.gcs import GcsProtocol, tcp_feed
-from sitl.plan import FlightPlan, Ports, plan_flight
+from sitl.plan import FlightPlan, Ports, Signing, plan_flight
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 from sitl.scenario import SIMULATORS, Scenario, load_scenario
 from sitl.supervisor import Supervisor, describe_exit, stderr_echo
@@ -83,6 +86,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     p.add_argument("--verbose", action="store_true", help="echo every process's output")
+    p.add_argument(
+        "--signing",
+        action="store_true",
+        help="MAVLink 2 signing: a fresh random key per run (RUN.d/signing.key, mode 600) "
+        "for every bridge and the mock; real ArduPilot gets it from its bridge "
+        "(SETUP_SIGNING); PX4 v1.16 has no signing (docs/bridge.md, 'Signing')",
+    )
     e = p.add_argument_group("range-only tracking (docs/sitl.md, 'Flying on the estimate')")
     e.add_argument(
         "--estimate",
@@ -328,7 +338,26 @@ def summarize_flight(
         if outcome.wall_time_s > 0
         else None,
     }
+    rejected = signing_rejections(flight_log)
+    if rejected is not None:
+        summary["signing_rejected"] = rejected
     return summary
+
+
+def signing_rejections(flight_log: Any) -> dict[str, dict[str, int]] | None:
+    """The bridges' end-of-flight signing lines summed over the team: rejected input per
+    link (``autopilot``, ``peers``) and kind; None when the flight was not signed."""
+    total: dict[str, dict[str, int]] | None = None
+    for msg in flight_log.topic("/events"):
+        counts = parse_summary_line(str(msg.data.get("message", "")))
+        if counts is None:
+            continue
+        if total is None:
+            total = {link: dict.fromkeys(kinds, 0) for link, kinds in counts.items()}
+        for link, kinds in counts.items():
+            for kind, n in kinds.items():
+                total[link][kind] += n
+    return total
 
 
 def print_summary(summary: dict[str, Any], out: TextIO) -> None:
@@ -358,6 +387,15 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
             -2,
             f"  command latency p50 {lat['p50_s']:.2f} s, p99 {lat['p99_s']:.2f} s, "
             f"max {lat['max_s']:.2f} s (simulated)",
+        )
+    rejected = summary.get("signing_rejected")
+    if rejected is not None:
+        lines.insert(
+            -2,
+            "  signing: rejected (unsigned / bad signature / replayed) on the autopilot "
+            "links {} / {} / {}, on the peer network {} / {} / {}".format(
+                *rejected["autopilot"].values(), *rejected["peers"].values()
+            ),
         )
     if summary.get("kept_up") is False:
         lines.append(
@@ -395,6 +433,17 @@ def plan_autopilots(
     return ports, firmware
 
 
+def make_signing_key(run_dir: Path) -> Signing:
+    """A new random 32-byte key in ``run_dir/signing.key``, created with mode 600."""
+    path = run_dir / "signing.key"
+    path.unlink(missing_ok=True)
+    key_hex = secrets.token_hex(32)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(key_hex + "\n")
+    return Signing(path, key_hex)
+
+
 def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     scenario = load_scenario(args.scenario).with_overrides(
         vehicles=args.vehicles,
@@ -426,9 +475,10 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         range_ports: list[int] = []
         if est is not None:
             scenario, range_ports = with_estimate(scenario, est, cfg, bool(firmware))
+        signing = make_signing_key(run_dir.resolve()) if getattr(args, "signing", False) else None
         plan = plan_flight(
             scenario, ports, run_dir.resolve(), start_unix_ns, args.strict_timeouts, firmware,
-            range_ports=range_ports,
+            range_ports=range_ports, signing=signing,
         )  # fmt: skip
         plan.scenario_path.write_text(plan.scenario_toml)
         # The bridges' own reader validates the mission tables: fail here, with the key
@@ -437,7 +487,10 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         if args.dry_run:
             print(f"# the bridges read {plan.scenario_path} (written); run each line:", file=out)
             for spec in plan.processes:
-                print(spec.shell(), file=out)
+                line = spec.shell()
+                if signing is not None:  # the key stays in its file, out of the terminal
+                    line = line.replace(signing.key_hex, f'"$(cat {signing.key_file})"')
+                print(line, file=out)
             return 0
         lat0, lon0 = (float(v) for v in truth_lat_lon)
         origin = scenario.mission.get("origin")
