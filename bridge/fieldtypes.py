@@ -23,14 +23,15 @@ from bridge.errors import ConfigError
 __all__ = ["check_field_types"]
 
 
-def check_field_types(obj: Any) -> None:
-    """Raise ``ConfigError(field, value, "must be ...")`` for the first mistyped field."""
+def check_field_types(obj: Any, prefix: str = "") -> None:
+    """Raise ``ConfigError(prefix + field, value, "must be ...")`` for the first mistyped
+    field (``prefix``: where the fields sit in the file, e.g. ``"sim."``)."""
     hints = typing.get_type_hints(type(obj))
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         tp = hints[f.name]
         if not _matches(value, tp):
-            raise ConfigError(f.name, value, f"must be {_describe(tp)}")
+            raise ConfigError(prefix + f.name, value, f"must be {_describe(tp)}")
 
 
 def _matches(value: Any, tp: Any) -> bool:

@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.errors import ConfigError
+from bridge.fieldtypes import check_field_types
 from bridge.guidance import MissionConfig
 from mock_autopilot.dynamics import PRESETS
 
@@ -158,6 +159,7 @@ class Scenario:
 
     def validate(self) -> None:
         s = self.sim
+        check_field_types(s, "sim.")
         if isinstance(s.vehicles, bool) or not isinstance(s.vehicles, int) or s.vehicles < 1:
             raise ConfigError("sim.vehicles", s.vehicles, "must be a whole number >= 1")
         if s.simulator not in SIMULATORS:
