@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -60,3 +62,24 @@ def wait_for_text(path: Path, text: str, timeout_s: float) -> None:
         time.sleep(0.1)
     tail = path.read_text(errors="replace")[-2000:] if path.exists() else "(no such file)"
     raise AssertionError(f"{text!r} not in {path} after {timeout_s:g} s:\n{tail}")
+
+
+def fly_and_kill(victim: str, *args: str, timeout: float = 150) -> subprocess.CompletedProcess[str]:
+    """``nf-sitl ARGS`` (with ``--out FILE``), and SIGKILL to the one child process whose
+    command line contains ``victim`` once bridge 0 is in control."""
+    argv = [sys.executable, "-m", "sitl.cli", *args]
+    out = Path(args[args.index("--out") + 1])
+    with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as p:
+        try:
+            wait_for_text(out.with_suffix(".d") / "bridge0.log", "-> control", timeout)
+            pids = subprocess.run(
+                ["pgrep", "-P", str(p.pid), "-f", victim], capture_output=True, text=True
+            ).stdout.split()
+            assert len(pids) >= 1, f"no child process matches {victim!r}"
+            os.kill(int(pids[0]), signal.SIGKILL)
+            stdout, stderr = p.communicate(timeout=60)
+        finally:
+            if p.poll() is None:
+                p.terminate()
+                p.communicate(timeout=30)
+    return subprocess.CompletedProcess(argv, p.returncode, stdout, stderr)

@@ -3,14 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from fly_helpers import nf_log_analyze, nf_sitl, no_process_mentions, wait_for_text
+from fly_helpers import fly_and_kill, nf_log_analyze, nf_sitl, no_process_mentions
 
 from bridge.flightlog.reader import read_log
 
@@ -99,25 +95,11 @@ def test_a_process_that_dies_ends_the_flight_and_nothing_is_lost(tmp_path: Path)
     """The mock is SIGKILLed once the bridges fly: the harness says which process died and
     how, stops the rest, still merges the logs and prints the summary, and exits 1."""
     out = tmp_path / "flight.mcap"
-    argv = [sys.executable, "-m", "sitl.cli", "fly", "--vehicles", "2", "--speed", "4"]
-    argv += ["--json", "--out", str(out)]
-    with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as p:
-        try:
-            bridge_log = tmp_path / "flight.d" / "bridge0.log"
-            wait_for_text(bridge_log, "-> control", 120)
-            pids = subprocess.run(
-                ["pgrep", "-P", str(p.pid), "-f", "mock-autopilot"], capture_output=True, text=True
-            ).stdout.split()
-            assert len(pids) == 1, pids
-            os.kill(int(pids[0]), signal.SIGKILL)
-            stdout, stderr = p.communicate(timeout=60)
-        finally:
-            if p.poll() is None:
-                p.terminate()
-                p.communicate(timeout=30)
-    assert p.returncode == 1, stderr[-3000:]
-    assert "mock exited early with status -9 (SIGKILL)" in stderr
-    summary = json.loads(stdout)
+    p = fly_and_kill("mock-autopilot", "fly", "--vehicles", "2", "--speed", "4", "--json",
+                     "--out", str(out))  # fmt: skip
+    assert p.returncode == 1, p.stderr[-3000:]
+    assert "mock exited early with status -9 (SIGKILL)" in p.stderr
+    summary = json.loads(p.stdout)
     assert summary["success"] is False
     assert summary["reason"] == "mock exited early with status -9 (SIGKILL)"
     log = read_log(out)  # merged from what the bridges wrote up to then

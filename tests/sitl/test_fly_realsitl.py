@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 
 import pytest
-from fly_helpers import nf_log_analyze, nf_sitl, no_process_mentions
+from fly_helpers import fly_and_kill, nf_log_analyze, nf_sitl, no_process_mentions
 
 from bridge.flightlog.reader import read_log
 from bridge.mavlink.autopilots import AUTOPILOTS
@@ -105,3 +105,24 @@ def test_a_folder_that_is_no_build_is_named(tmp_path: Path) -> None:
     p = nf_sitl("fly", "--sim", "px4", "--px4-sitl", str(tmp_path), timeout=30)
     assert p.returncode == 2
     assert str(tmp_path) in p.stderr and "bin/px4" in p.stderr
+
+
+@pytest.mark.realsitl
+@pytest.mark.slow
+@pytest.mark.xdist_group("realsitl")
+@pytest.mark.timeout(240)
+def test_a_killed_px4_instance_ends_the_flight_and_nothing_is_left(tmp_path: Path) -> None:
+    """A real PX4 SITL process SIGKILLed mid-flight: the harness names it and its signal,
+    stops the bridges and the other instance, merges the logs and exits 1."""
+    if not os.environ.get(ENV_VARS["px4"]):
+        pytest.skip(f"{ENV_VARS['px4']} is not set: no px4 SITL build to fly (docs/sitl.md)")
+    out = tmp_path / "flight.mcap"
+    p = fly_and_kill("px4-bin/px4", "fly", "--sim", "px4", "--vehicles", "2", "--speed", "2",
+                     "--json", "--out", str(out), timeout=150)  # fmt: skip
+    assert p.returncode == 1, p.stderr[-3000:]
+    summary = json.loads(p.stdout)
+    assert summary["success"] is False
+    assert summary["reason"].startswith("px4-"), summary["reason"]
+    assert summary["reason"].endswith("exited early with status -9 (SIGKILL)")
+    assert {"/vehicle/1/state", "/vehicle/2/state"} <= {m.topic for m in read_log(out).messages}
+    assert no_process_mentions(str(tmp_path))
