@@ -244,6 +244,13 @@ _MISSION_TO_GUIDANCE = {
     "max_speed_m_s": "max_speed_m_s",
 }
 _BRIDGE_FIELDS = {f.name for f in fields(BridgeConfig)}
+# What [bridge] may set: every field but those with a place of their own ([mission]
+# target and origin, [[vehicles]] connect and peer_listen, [peers], [security]) or no
+# TOML form.
+_BRIDGE_TABLE_KEYS = _BRIDGE_FIELDS - {
+    "connect", "mission", "peers", "peer_listen", "target_lat_deg", "target_lon_deg",
+    "origin_lla", "vehicle_index", "signing_key", "signing_key_file",
+}  # fmt: skip
 _GUIDANCE_FIELDS = {f.name for f in fields(MissionConfig)}
 _VEHICLE_KEYS = {"connect", "peer_listen", "log", "altitude_m", "range_source"}
 _PEER_KEYS = {
@@ -295,11 +302,7 @@ def config_from_scenario(path: Path, vehicle_index: int, **overrides: Any) -> Br
     vehicles = data.get("vehicles", [])
     _check_keys("mission", mission, _MISSION_KEYS)
     _check_keys("peers", peers_t, _PEER_KEYS)
-    _check_keys(
-        "bridge",
-        bridge_t,
-        _BRIDGE_FIELDS - {"connect", "mission", "peers", "signing_key", "signing_key_file"},
-    )
+    _check_keys("bridge", bridge_t, _BRIDGE_TABLE_KEYS)
     _check_keys("guidance", guidance_t, _GUIDANCE_FIELDS)
     if not isinstance(vehicles, list) or not vehicles:
         raise ConfigError("vehicles", vehicles, "the scenario lists no [[vehicles]]")

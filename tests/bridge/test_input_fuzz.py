@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 
 from bridge.cli import build_parser, config_from_args
 from bridge.config import (
-    _BRIDGE_FIELDS,
+    _BRIDGE_TABLE_KEYS,
     _GUIDANCE_FIELDS,
     _MISSION_KEYS,
     _PEER_KEYS,
@@ -174,7 +174,7 @@ _KEYS: dict[str, list[str]] = {
     "sim": sorted(scenario_keys._SIM),
     "harness": sorted(scenario_keys._HARNESS),
     "guidance": sorted(_GUIDANCE_FIELDS),
-    "bridge": sorted(_BRIDGE_FIELDS - {"connect", "mission", "peers"}),
+    "bridge": sorted(_BRIDGE_TABLE_KEYS),
     "peers": sorted(_PEER_KEYS),
 }
 # A scenario as the harness resolves it for the bridges (nf-sitl fly --dry-run).
