@@ -42,17 +42,11 @@ from bridge.frames import MissionFrame, yaw_towards_rad
 from bridge.guidance import NFStep, nf_step
 from bridge.guidance.shaping import CommandShaper
 from bridge.mavlink.autopilots import MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW, is_armed
-from bridge.mavlink.codec import MavlinkCodec, is_signed
+from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.commands import CommandSender
 from bridge.mavlink.dispatch import Dispatcher
 from bridge.mavlink.link import SerialLink, TcpLink, UdpLink, open_link, parse_url
-from bridge.mavlink.signing import (
-    LINK_ID_AUTOPILOT,
-    LINK_ID_PEERS,
-    LinkSigning,
-    RejectionReporter,
-    summary_line,
-)
+from bridge.mavlink.signing import LinkSigning
 from bridge.offboard import (
     MAV_CMD_DO_SET_MODE,
     Observed,
@@ -71,6 +65,7 @@ from bridge.safety import (
     altitude_hold_vz_m_s,
     limit_velocity,
 )
+from bridge.signing_io import SigningShell
 from bridge.tracking_io import TrackingShell
 
 log = logging.getLogger(__name__)
@@ -121,23 +116,8 @@ class Daemon:
         self.link: UdpLink | TcpLink | SerialLink = open_link(self.spec, self._on_link_data)
         self.dispatcher = Dispatcher(cfg.log_name)
         self._rx_codecs: dict[tuple[str, int], MavlinkCodec] = {}
-        # Signing (docs/bridge.md, "Signing"): one state per link. The autopilot link
-        # takes unsigned input until the autopilot is seen signing (after SETUP_SIGNING
-        # on ArduPilot; never on PX4 v1.16, which has no signing).
-        key = cfg.signing_key
-        self.ap_signing = (
-            LinkSigning(key, LINK_ID_AUTOPILOT, time.time, accept_unsigned=True) if key else None
-        )
-        self.peer_signing = LinkSigning(key, LINK_ID_PEERS, time.time) if key else None
-        self._rejection_reports = (
-            (RejectionReporter("autopilot link"), self.ap_signing),
-            (RejectionReporter("peer network"), self.peer_signing),
-        )
-        self.autopilot_signs = False
-        self._signing_setup_at_s = -math.inf
-        self._no_signing = False  # the autopilot cannot take the key (PX4; armed ArduPilot)
-        self._foreign_reported = 0
-        self._foreign_at_s = -math.inf
+        # Signing and the link lock (bridge/signing_io.py, docs/bridge.md "Signing").
+        self.signing = SigningShell(cfg.signing_key, self.link, self.event)
         # Our identity towards the autopilot until we know its system id.
         self.tx = self._tx_codec(245)
         self.sysid: int | None = None
@@ -150,7 +130,7 @@ class Daemon:
             cfg.peer_broadcast_addr,
             label=cfg.log_name,
             on_range=self._on_peer_range if cfg.estimate else None,
-            signing=self.peer_signing,
+            signing=self.signing.peers,
         )
         # Range-only tracking (bridge/tracking_io.py); None: the target is known.
         self.tracking = TrackingShell(cfg, self._wake_up) if cfg.estimate else None
@@ -218,9 +198,7 @@ class Daemon:
         self._wake.set()
 
     def _tx_codec(self, sysid: int) -> MavlinkCodec:
-        codec = MavlinkCodec(sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
-        codec.use_signing(self.ap_signing)
-        return codec
+        return self.signing.codec(sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
 
     def _new_machine(self) -> StartupMachine:
         return StartupMachine(
@@ -264,8 +242,8 @@ class Daemon:
     def _on_link_data(self, data: bytes, addr: tuple[str, int]) -> None:
         codec = self._rx_codecs.get(addr)
         if codec is None:
-            codec = self._rx_codecs[addr] = MavlinkCodec(255, 0, datagram=not self.link.is_stream)
-            codec.use_signing(self.ap_signing)
+            codec = self.signing.codec(255, 0, datagram=not self.link.is_stream)
+            self._rx_codecs[addr] = codec
         msgs = codec.parse_buffer(data)
         if self._flog is not None and self.sysid is not None:
             self._flog.mavlink(self.sysid, self.sim_time_s(), "in", data)
@@ -274,26 +252,7 @@ class Daemon:
                 continue
             self.dispatcher.dispatch(msg)
             if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == 1:
-                self._heard_autopilot(msg, addr)
-
-    def _heard_autopilot(self, msg: Any, addr: tuple[str, int]) -> None:
-        """A frame of the autopilot itself: lock a udpin link to its address; with a key,
-        a signed one (verified, or it would not have been decoded) proves it signs."""
-        if isinstance(self.link, UdpLink) and self.spec.kind == "udpin" and not self.link.locked:
-            self.link.lock(addr)
-            self.event(
-                "info",
-                f"autopilot link: locked to {addr[0]}:{addr[1]}; datagrams from other "
-                "addresses are ignored and counted",
-            )
-        if self.ap_signing is not None and not self.autopilot_signs and is_signed(msg):
-            self.autopilot_signs = True
-            self.ap_signing.accept_unsigned = False
-            self.event(
-                "info",
-                "signing: the autopilot signs with our key; unsigned input on the "
-                "autopilot link is rejected from now on",
-            )
+                self.signing.heard_autopilot(msg, addr, self.spec.kind == "udpin")
 
     def _on_heartbeat(self, msg: Any) -> None:
         if msg.get_srcComponent() != 1 or msg.type in NON_VEHICLE_TYPES:
@@ -433,7 +392,7 @@ class Daemon:
             position_at_s=self.gpi_at_s,
             rel_alt_m=self.rel_alt_m,
             ekf_flags=self.ekf_flags,
-            link_secured=self.ap_signing is None or self.autopilot_signs or self._no_signing,
+            link_secured=self.signing.link_secured,
         )
 
     # -- send -------------------------------------------------------------------------------
@@ -445,69 +404,12 @@ class Daemon:
         if sent and self._flog is not None and self.sysid is not None and not secret:
             self._flog.mavlink(self.sysid, self.sim_time_s(), "out", data)
 
-    # -- signing ----------------------------------------------------------------------------
-    def _signing_step(self, now: float) -> None:
-        """Install the key on ArduPilot (SETUP_SIGNING, once a second while disarmed and
-        not yet signing), say once what PX4 cannot do, report rejected input and foreign
-        datagrams (the first at once, then at most every 10 s)."""
-        for reporter, signing in self._rejection_reports:
-            if signing is not None:
-                text = reporter.report(signing.rejected, now)
-                if text is not None:
-                    self.event("warning", text)
-        foreign = getattr(self.link, "foreign_datagrams", 0)
-        if foreign > self._foreign_reported and now - self._foreign_at_s >= 10.0:
-            self.event(
-                "warning",
-                f"autopilot link: {foreign - self._foreign_reported} datagrams from other "
-                f"addresses ignored (total {foreign})",
-            )
-            self._foreign_reported, self._foreign_at_s = foreign, now
-        ap = self.machine.autopilot
-        if self.ap_signing is None or ap is None or self.autopilot_signs or self.sysid is None:
-            return
-        if self.machine.is_px4:
-            if not self._no_signing:
-                self._no_signing = True
-                self.event(
-                    "warning",
-                    "signing: PX4 v1.16 has no MAVLink signing: the autopilot link accepts "
-                    "unsigned input; what the bridge sends is signed and the peer network "
-                    "stays signed",
-                )
-            return
-        if self.armed:
-            if not self._no_signing:
-                self._no_signing = True
-                self.event(
-                    "warning",
-                    "signing: the autopilot is armed and does not sign: ArduPilot refuses "
-                    "SETUP_SIGNING while armed (disarm, or install the key beforehand); "
-                    "the autopilot link accepts unsigned input",
-                )
-            return
-        if now - self._signing_setup_at_s >= 1.0:
-            if self._signing_setup_at_s == -math.inf:
-                self.event("info", "signing: sending SETUP_SIGNING to the autopilot")
-            self._signing_setup_at_s = now
-            msg = self.tx.mav.setup_signing_encode(
-                self.sysid, 1, list(self.ap_signing.state.secret_key),
-                self.ap_signing.state.timestamp,
-            )  # fmt: skip
-            self.send_msg(msg, secret=True)
-
-    def foreign_summary(self) -> str | None:
-        """End-of-flight line when a locked udpin link ignored other senders."""
-        n = getattr(self.link, "foreign_datagrams", 0)
-        if not n:
-            return None
-        return f"autopilot link: ignored {n} datagrams from addresses other than the autopilot"
-
-    def signing_summary(self) -> str | None:
-        """End-of-flight line: what each link rejected (None without signing)."""
-        if self.ap_signing is None or self.peer_signing is None:
-            return None
-        return summary_line(self.ap_signing, self.peer_signing, self.autopilot_signs)
+    def _send_setup_signing(self, signing: LinkSigning) -> None:
+        assert self.sysid is not None
+        msg = self.tx.mav.setup_signing_encode(
+            self.sysid, 1, list(signing.state.secret_key), signing.state.timestamp
+        )
+        self.send_msg(msg, secret=True)
 
     def _send_setpoint(self, now: float, vel_ned_m_s: NDArray[np.float64], yaw_rad: float) -> None:
         # One instant per step: a guidance setpoint carries the time it was shaped at (the
@@ -709,7 +611,13 @@ class Daemon:
                 else:
                     self.event("info", f"peer {ev.sysid} forgotten: no longer avoided")
             self._evaluate_safety(now)
-            self._signing_step(now)
+            self.signing.step(
+                now,
+                known=self.machine.autopilot is not None and self.sysid is not None,
+                is_px4=self.machine.is_px4,
+                armed=self.armed,
+                send_setup=self._send_setup_signing,
+            )
             if self.commanding and not self.ending and not self.machine.done:
                 obs = self.observed()
                 for cmd in self.machine.step(now, obs):
@@ -892,9 +800,8 @@ class Daemon:
                     t.cancel()
                 await asyncio.gather(tick, peer, stopper, *self._tasks, return_exceptions=True)
         finally:
-            for summary in (self.signing_summary(), self.foreign_summary()):
-                if summary is not None:
-                    self.event("info", summary)
+            for summary in self.signing.summaries():
+                self.event("info", summary)
             if self.tracking is not None:
                 self.event("info", self.tracking.summary())
                 await self.tracking.close()
