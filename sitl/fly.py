@@ -43,8 +43,17 @@ from bridge.teamview import FlightTracker, Status
 from mock_autopilot.dynamics import PRESETS
 from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
 from sitl.fly_estimate import RangeSimulator, Tee, estimate_from_args, with_estimate
+from sitl.fly_impair import (
+    LinkImpairment,
+    LinkPlan,
+    ModeWatch,
+    Proxies,
+    free_udp_ports,
+    impairment_from_args,
+    plan_links,
+)
 from sitl.gcs import GcsProtocol, tcp_feed
-from sitl.plan import FlightPlan, Ports, plan_flight
+from sitl.plan import FlightPlan, Ports, autopilot_connects, plan_flight
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 from sitl.scenario import SIMULATORS, Scenario, load_scenario
 from sitl.supervisor import Supervisor, stderr_echo
@@ -101,6 +110,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e.add_argument(
         "--target-turn-rate", type=float, default=0.0, metavar="DEG_S",
         help="the true target's turn rate, deg/s, clockwise seen from above (mock only)",
+    )  # fmt: skip
+    i = p.add_argument_group("link impairment (docs/sitl.md, 'Flying through impaired links')")
+    i.add_argument(
+        "--impair-autopilot", metavar="SPEC",
+        help="put an impairing proxy on every autopilot link, both ways: the spec grammar "
+        "of nf-sitl impair (e.g. loss=20%%,delay=100ms,jitter=50ms), durations in "
+        "simulated time (divided by --speed for the proxy's wall clock)",
+    )  # fmt: skip
+    i.add_argument(
+        "--impair-peers", metavar="SPEC",
+        help="the same on the peer network: one proxy in front of every bridge's peer socket",
+    )  # fmt: skip
+    i.add_argument(
+        "--impair-seed", type=int, metavar="N",
+        help="the proxies' random seed (default: the scenario's [sim] seed)",
     )  # fmt: skip
     p.add_argument(
         "--strict-timeouts",
@@ -217,9 +241,13 @@ async def fly(
     judges: Sequence[str] = (),
     feed: Any = None,
     truth: tuple[Any, TargetMotion, float, MissionFrame] | None = None,
+    proxies: Proxies | None = None,
+    watch: ModeWatch | None = None,
 ) -> FlightOutcome:
     """Run the plan's processes and judge the flight; ``judges``: TCP GCS links (ArduPilot
-    SERIAL1) to read besides the UDP GCS socket."""
+    SERIAL1) to read besides the UDP GCS socket. ``proxies`` (impaired links) are bound
+    before the first process starts and closed after the last has stopped; ``watch`` is
+    frozen when the flight is judged, before the bridges' end action."""
     loop = asyncio.get_running_loop()
     stop_requested = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -232,7 +260,11 @@ async def fly(
         asyncio.create_task(tcp_feed(link.host, link.port, feed), name=f"judge {link}")
         for link in judge_links
     ]
+    proxies_open = False
     try:
+        if proxies is not None:
+            await proxies.__aenter__()
+            proxies_open = True
         for spec in plan.autopilots:
             await sup.start(spec)
         for spec in plan.bridges:
@@ -245,6 +277,8 @@ async def fly(
             sup, tracker, scenario, show, show.isatty() and not verbose, stop_requested,
             journal_truth,
         )  # fmt: skip
+        if watch is not None:
+            watch.freeze()
         journal.event(
             outcome.sim_time_s,
             "info" if outcome.criteria_held else "warning",
@@ -255,6 +289,8 @@ async def fly(
         # Bridges first (they run their end action), then the autopilots.
         await sup.stop([b.name for b in plan.bridges], grace_s=5.0)
         await sup.stop([a.name for a in plan.autopilots], grace_s=3.0)
+        if proxies is not None and proxies_open:
+            await proxies.__aexit__(None, None, None)
         for feed in feeds:
             feed.cancel()
         await asyncio.gather(*feeds, return_exceptions=True)
@@ -292,8 +328,10 @@ def summarize_flight(
     log_path: Path,
     png_path: Path,
     plan_scaled: bool = False,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The summary: metrics computed from the merged log by nf-log's analysis."""
+    """The summary: metrics computed from the merged log by nf-log's analysis, then
+    ``extra`` (the link impairment's counters and failsafes)."""
     flight_log = read_log(log_path)
     analysis = analyze_log(flight_log)
     plot_analysis(analysis, png_path, title=f"{scenario.name}: {scenario.n} vehicles")
@@ -320,8 +358,22 @@ def summarize_flight(
         "achieved_speed": round(outcome.sim_time_s / outcome.wall_time_s, 3)
         if outcome.wall_time_s > 0
         else None,
+        "bridge_safety_events": bridge_safety_events(flight_log),
     }
+    summary.update(extra or {})
     return summary
+
+
+def bridge_safety_events(flight_log: Any) -> list[str]:
+    """The bridges' failsafe verdicts (``safety: ...`` events: link lost, taken over,
+    stale position ...), each as ``vehicle/N: text``."""
+    out = []
+    for m in flight_log.topic("/events"):
+        d = m.data
+        text = str(d.get("message", ""))
+        if text.startswith("safety: "):
+            out.append(f"{d.get('name', '?')}: {text[len('safety: ') :]}")
+    return out
 
 
 def print_summary(summary: dict[str, Any], out: TextIO) -> None:
@@ -345,6 +397,16 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
         f"  log:  {summary['log']}",
         f"  plot: {summary['plot']}",
     ]
+    if "failsafes" in summary:
+        lines.insert(-2, f"  failsafes {len(summary['failsafes'])}   bridge safety events "
+                     f"{len(summary['bridge_safety_events'])}")  # fmt: skip
+    for network, c in summary.get("link_impairment", {}).items():
+        if isinstance(c, dict):
+            ways = "   ".join(
+                f"{w} {c[w]['dropped']}/{c[w]['received']} lost"
+                for w in ("up", "down") if c.get(w, {}).get("received")
+            )  # fmt: skip
+            lines.insert(-2, f"  {network} link {c['spec']}: {ways}")
     lat = summary.get("command_latency")
     if lat is not None:
         lines.insert(
@@ -364,6 +426,22 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
 def _autopilot_name(summary: dict[str, Any]) -> str:
     sim = summary.get("sim", "mock")
     return f"mock {summary['personality']}" if sim == "mock" else f"{sim} SITL"
+
+
+def plan_impaired_links(
+    imp: LinkImpairment, scenario: Scenario, ports: Ports, firmware: Sequence[FirmwareVehicle]
+) -> LinkPlan | None:
+    """Proxies for ``--impair-autopilot`` / ``--impair-peers`` (None: neither given)."""
+    if not imp.any:
+        return None
+    n = scenario.n
+    return plan_links(
+        imp,
+        autopilot_connects(scenario, ports, firmware),
+        [f"127.0.0.1:{ports.peer_base + i}" for i in range(n)],
+        scenario.sim.speed,
+        free_udp_ports(2 * n),
+    )
 
 
 def plan_autopilots(
@@ -419,9 +497,13 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         range_ports: list[int] = []
         if est is not None:
             scenario, range_ports = with_estimate(scenario, est, cfg, bool(firmware))
+        imp = impairment_from_args(args, scenario.sim.seed)
+        links = plan_impaired_links(imp, scenario, ports, firmware)
         plan = plan_flight(
             scenario, ports, run_dir.resolve(), start_unix_ns, args.strict_timeouts, firmware,
             range_ports=range_ports,
+            connects=links.connects if links is not None else None,
+            bridge_args=links.peer_args if links is not None else (),
         )  # fmt: skip
         plan.scenario_path.write_text(plan.scenario_toml)
         # The bridges' own reader validates the mission tables: fail here, with the key
@@ -431,6 +513,13 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             print(f"# the bridges read {plan.scenario_path} (written); run each line:", file=out)
             for spec in plan.processes:
                 print(spec.shell(), file=out)
+            for px in links.proxies if links is not None else ():
+                print(
+                    f"# {px.name}: the harness proxies {px.listen[0]}:{px.listen[1]} -> "
+                    f"{px.to[0]}:{px.to[1]}, up {px.up.spec()}, down {px.down.spec()} "
+                    "(wall seconds; nf-sitl impair does the same)",
+                    file=out,
+                )
             return 0
         lat0, lon0 = (float(v) for v in truth_lat_lon)
         origin = scenario.mission.get("origin")
@@ -465,11 +554,13 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             journal_path, mission=flight_mission(scenario), start_unix_ns=start_unix_ns
         ) as journal:
             judges = [fw.judge for fw in firmware if fw.judge is not None]
-            feed = tracker if rangesim is None else Tee(tracker, rangesim)
+            watch = ModeWatch()
+            feed = Tee(tracker, watch) if rangesim is None else Tee(tracker, watch, rangesim)
+            proxies = Proxies(links.proxies) if links is not None else None
             outcome = asyncio.run(
                 fly(
                     scenario, plan, gcs_sock, tracker, run_dir, args.verbose, show, journal,
-                    judges, feed=feed, truth=truth,
+                    judges, feed=feed, truth=truth, proxies=proxies, watch=watch,
                 )
             )  # fmt: skip
     finally:
@@ -482,9 +573,13 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         raise BridgeError(f"no flight log from {', '.join(map(str, missing))} (see {run_dir})")
     merge([*plan.vehicle_logs, journal_path], log_path)
     scaled = scenario.sim.speed > 1.0 and not args.strict_timeouts
+    extra: dict[str, Any] = {"failsafes": list(watch.events or [])}
+    if proxies is not None:
+        extra["link_impairment"] = proxies.summary(imp)
     summary = summarize_flight(
-        scenario, outcome, log_path, log_path.with_suffix(".png"), plan_scaled=scaled
-    )
+        scenario, outcome, log_path, log_path.with_suffix(".png"), plan_scaled=scaled,
+        extra=extra,
+    )  # fmt: skip
     if args.json:
         print(json.dumps(summary), file=out)
     else:

@@ -111,6 +111,15 @@ def _script(name: str) -> str:
     return str(candidate) if candidate.exists() else name
 
 
+def autopilot_connects(
+    scenario: Scenario, ports: Ports, firmware: Sequence[FirmwareVehicle] = ()
+) -> list[str]:
+    """Each bridge's autopilot URL: the firmware's, or the mock's offboard ports."""
+    if firmware:
+        return [fw.connect for fw in firmware]
+    return [f"udpin:127.0.0.1:{ports.base + i}" for i in range(scenario.n)]
+
+
 def bridge_scenario(
     scenario: Scenario,
     ports: Ports,
@@ -122,7 +131,7 @@ def bridge_scenario(
 
     ``connects``: each bridge's autopilot URL (default: the mock's ports)."""
     if connects is None:
-        connects = [f"udpin:127.0.0.1:{ports.base + i}" for i in range(scenario.n)]
+        connects = autopilot_connects(scenario, ports)
     vehicles = [
         {
             "connect": connects[i],
@@ -150,6 +159,8 @@ def plan_flight(
     strict_timeouts: bool = False,
     firmware: Sequence[FirmwareVehicle] = (),
     range_ports: Sequence[int] = (),
+    connects: Sequence[str] | None = None,
+    bridge_args: Sequence[Sequence[str]] = (),
 ) -> FlightPlan:
     """Process specs for the autopilots and one nf-bridge per vehicle.
 
@@ -157,7 +168,9 @@ def plan_flight(
     per vehicle, planned by ``sitl.firmware``), whose URLs the bridges connect to.
     Above real time the watchdogs are scaled (``watchdog_args``) unless
     ``strict_timeouts`` (a real PX4 scales its own, from PX4_SIM_SPEED_FACTOR); the
-    scenario's own ``extra_args`` (mock only) come last and win.
+    scenario's own ``extra_args`` (mock only) come last and win. ``connects`` replaces
+    the bridges' autopilot URLs and ``bridge_args[i]`` is appended to bridge i's command
+    (``sitl.fly_impair`` puts proxies in between that way).
     """
     sim = scenario.sim
     mock_wd, bridge_wd = ((), ()) if strict_timeouts else watchdog_args(sim.personality, sim.speed)
@@ -180,10 +193,10 @@ def plan_flight(
     )  # fmt: skip
     if firmware:
         autopilots = tuple(fw.spec for fw in firmware)
-        connects: list[str] | None = [fw.connect for fw in firmware]
     else:
         autopilots = (ProcessSpec(name="mock", argv=mock_argv),)
-        connects = None
+    if connects is None:
+        connects = autopilot_connects(scenario, ports, firmware)
     scenario_path = run_dir / "scenario.toml"
     doc = bridge_scenario(scenario, ports, run_dir, connects, range_ports)
     bridges = tuple(
@@ -194,6 +207,7 @@ def plan_flight(
                 *("--scenario", str(scenario_path), "--vehicle", str(i)),
                 *("--time-scale", f"{sim.speed:g}", "--log-start-ns", str(start_unix_ns)),
                 *bridge_wd,
+                *(bridge_args[i] if i < len(bridge_args) else ()),
             ),
         )
         for i in range(scenario.n)

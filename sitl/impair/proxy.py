@@ -84,7 +84,7 @@ class ImpairProxy:
         to: Addr,
         up: ImpairConfig,
         down: ImpairConfig,
-        seed: int = 0,
+        seed: int | str = 0,
         upstream_bind: Addr = ("0.0.0.0", 0),
     ) -> ImpairProxy:
         """Bind L on ``listen`` and U on ``upstream_bind``; seeds ``f"{seed}/up"``, ``/down``."""
