@@ -189,7 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--link-timeout",
         type=float,
         metavar="S",
-        help="heartbeat silence that counts as link loss (default 3)",
+        help="autopilot silence (no valid message of any kind) that counts as link loss "
+        "(default 3)",
     )
     t.add_argument(
         "--position-timeout",

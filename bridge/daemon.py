@@ -141,6 +141,7 @@ class Daemon:
         self.sender: CommandSender | None = None
         # Latest vehicle state.
         self.hb_at_s: float | None = None
+        self.rx_at_s: float | None = None  # last valid message from the autopilot's system
         self.mav_autopilot: int | None = None
         self.base_mode = 0
         self.custom_mode = 0
@@ -230,6 +231,8 @@ class Daemon:
         for msg in msgs:
             if self.sysid is not None and msg.get_srcSystem() != self.sysid:
                 continue
+            if self.sysid is not None:
+                self.rx_at_s = self.now()  # any valid message proves the link (safety.py)
             self.dispatcher.dispatch(msg)
 
     def _on_heartbeat(self, msg: Any) -> None:
@@ -532,6 +535,7 @@ class Daemon:
                 our_mode=self.machine.confirmed_mode if not self.ending else None,
                 armed_by_us=self.armed_by_us,
                 failsafe_mode=ap.hold_mode if ap is not None else "",
+                link_rx_at_s=self.rx_at_s,
             ),
         )
         for text in self.safety.events[before:]:

@@ -6,12 +6,17 @@ Rules, in order of precedence:
    HEARTBEAT showing another mode, or disarmed, while the link is healthy, means someone
    else took the vehicle. Verdict ``TAKEN_OVER``, latched forever: stop commanding at
    once and never switch back.
-2. Link loss: no autopilot HEARTBEAT for ``link_timeout_s`` -> ``LINK_LOST``: stop
-   commanding and let the autopilot's own failsafe act. When heartbeats return the
-   verdict is ``RESUME`` if resuming is configured *and* the vehicle is in the daemon's
-   mode or in the firmware's own failsafe hold (what an offboard-loss failsafe leaves it
-   in); any other mode then is a pilot's, so ``TAKEN_OVER``. Without resume: ``IDLE``,
-   latched.
+2. Link loss: no valid message at all from the autopilot's system (any type, not only
+   HEARTBEAT) for ``link_timeout_s`` -> ``LINK_LOST``: stop commanding and let the
+   autopilot's own failsafe act. Judging by HEARTBEAT alone (1 Hz) declared a lossy link
+   dead while its 10 Hz of positions kept arriving: at 20 % loss three heartbeats in a
+   row go missing every 2 minutes or so per vehicle. QGroundControl judges a vehicle's
+   link the same way (any message but RADIO_STATUS restarts its 3.5 s timer). When the
+   link returns the verdict waits for a HEARTBEAT newer than the loss (the mode is known
+   afresh), then is ``RESUME`` if resuming is configured *and* the vehicle is in the
+   daemon's mode or in the firmware's own failsafe hold (what an offboard-loss failsafe
+   leaves it in); any other mode then is a pilot's, so ``TAKEN_OVER``. Without resume:
+   ``IDLE``, latched.
 3. Geofence: own horizontal distance from the target above ``geofence_radius_m`` ->
    ``GEOFENCE``, latched: the daemon runs its end action and stops.
 4. Stale own position: the last own GLOBAL_POSITION_INT older than
@@ -50,7 +55,8 @@ class SafetyLimits:
 
 @dataclass(frozen=True)
 class SafetyInputs:
-    """One evaluation's view. ``mode`` is the name HEARTBEAT shows (None if unknown)."""
+    """One evaluation's view. ``mode`` is the name the last HEARTBEAT showed (None if
+    unknown)."""
 
     heartbeat_at_s: float | None
     position_at_s: float | None
@@ -64,6 +70,9 @@ class SafetyInputs:
     armed_by_us: bool
     #: the firmware's failsafe hold mode (accepted on resume)
     failsafe_mode: str
+    #: the last valid message of any type from the autopilot's system (None: only
+    #: heartbeats are known, and they alone judge the link)
+    link_rx_at_s: float | None = None
 
 
 @dataclass
@@ -73,6 +82,7 @@ class SafetyMonitor:
     events: list[str] = field(default_factory=list)
     _latched: Verdict | None = None
     _link_lost: bool = False
+    _lost_at_s: float = -math.inf
 
     def evaluate(self, now_s: float, x: SafetyInputs) -> Verdict:
         v = self._decide(now_s, x)
@@ -89,13 +99,15 @@ class SafetyMonitor:
     def _decide(self, now_s: float, x: SafetyInputs) -> Verdict:
         if self._latched is not None:
             return self._latched
-        hb_fresh = (
-            x.heartbeat_at_s is not None and now_s - x.heartbeat_at_s <= self.limits.link_timeout_s
-        )
-        if x.heartbeat_at_s is not None and not hb_fresh:
-            self._link_lost = True
+        heard = _latest(x.heartbeat_at_s, x.link_rx_at_s)
+        alive = heard is not None and now_s - heard <= self.limits.link_timeout_s
+        if heard is not None and not alive:
+            if not self._link_lost:
+                self._link_lost, self._lost_at_s = True, now_s
             return Verdict.LINK_LOST
         if self._link_lost:
+            if x.heartbeat_at_s is None or x.heartbeat_at_s < self._lost_at_s:
+                return Verdict.LINK_LOST  # messages again, but the mode is not known yet
             if not self.limits.resume_after_link_loss:
                 self._latched = Verdict.IDLE
                 return Verdict.IDLE
@@ -105,7 +117,7 @@ class SafetyMonitor:
             return Verdict.TAKEN_OVER
         if (
             x.our_mode is not None
-            and hb_fresh
+            and alive
             and (x.mode != x.our_mode or (x.armed_by_us and not x.armed))
         ):
             self._latched = Verdict.TAKEN_OVER
@@ -129,8 +141,9 @@ class SafetyMonitor:
                 f"someone else has the vehicle{hint}; not commanding any more"
             )
         if v is Verdict.LINK_LOST:
-            age = now_s - (x.heartbeat_at_s or now_s)
-            return f"no autopilot HEARTBEAT for {age:.1f} s; stopped commanding"
+            heard = _latest(x.heartbeat_at_s, x.link_rx_at_s)
+            age = now_s - (now_s if heard is None else heard)
+            return f"nothing from the autopilot for {age:.1f} s; stopped commanding"
         if v is Verdict.IDLE:
             return "link back; not resuming (resume_after_link_loss is off)"
         if v is Verdict.RESUME:
@@ -141,6 +154,11 @@ class SafetyMonitor:
             since = "never" if x.position_at_s is None else f"{now_s - x.position_at_s:.2f} s old"
             return f"own position {since}; commanding zero velocity"
         return "all clear"
+
+
+def _latest(*times: float | None) -> float | None:
+    known = [t for t in times if t is not None]
+    return max(known) if known else None
 
 
 def limit_velocity(

@@ -110,3 +110,30 @@ def test_speed_limit_and_nan() -> None:
 def test_altitude_hold_sign_and_saturation() -> None:
     assert altitude_hold_vz_m_s(0.0, 20.0, 1.0, 2.0) == -2.0  # below: climb (NED up < 0)
     assert altitude_hold_vz_m_s(20.5, 20.0, 1.0, 2.0) == pytest.approx(0.5)
+
+
+def test_lossy_link_with_positions_arriving_is_not_lost() -> None:
+    # Heartbeats (1 Hz) lost for 5 s while positions keep arriving: the link is alive.
+    m = mon(link_timeout_s=3.0)
+    x = replace(BASE, heartbeat_at_s=10.0, position_at_s=15.0, link_rx_at_s=15.0)
+    assert m.evaluate(15.05, x) is Verdict.OK
+    assert m.events == []
+
+
+def test_silence_of_every_message_is_link_loss() -> None:
+    m = mon(link_timeout_s=3.0)
+    x = replace(BASE, heartbeat_at_s=9.0, position_at_s=10.0, link_rx_at_s=10.0)
+    assert m.evaluate(13.1, x) is Verdict.LINK_LOST
+    assert "nothing from the autopilot for 3.1 s" in m.events[0]
+
+
+def test_link_back_waits_for_a_heartbeat_newer_than_the_loss() -> None:
+    # Positions return first; the mode shown before the loss is no evidence of the mode
+    # now, so neither resume nor takeover until a new HEARTBEAT.
+    m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
+    lost = replace(BASE, heartbeat_at_s=10.0, link_rx_at_s=10.0)
+    assert m.evaluate(13.5, lost) is Verdict.LINK_LOST
+    back = replace(lost, position_at_s=14.0, link_rx_at_s=14.0)
+    assert m.evaluate(14.0, back) is Verdict.LINK_LOST
+    hb = replace(back, heartbeat_at_s=14.2, link_rx_at_s=14.2, mode="AUTO.LOITER")
+    assert m.evaluate(14.2, hb) is Verdict.RESUME
