@@ -196,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--position-timeout",
         type=float,
         metavar="S",
-        help="own position older than this -> zero velocity (default 0.5)",
+        help="own position older than this -> zero velocity (default 1)",
     )
     t.add_argument(
         "--resume",

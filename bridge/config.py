@@ -99,7 +99,9 @@ class BridgeConfig:
     time_scale: float = 1.0
     heartbeat_wait_s: float = 30.0
     link_timeout_s: float = 3.0
-    position_timeout_s: float = 0.5
+    # 10 samples at 10 Hz: a 40 % lossy link loses 10 in a row about every 3 minutes per
+    # vehicle, 5 (the 0.5 s before) every 10 s; PX4 gives its setpoint stream the same 1 s.
+    position_timeout_s: float = 1.0
     position_rate_hz: float = 10.0
     resend_rate_hz: float = 20.0
     resume_after_link_loss: bool = False

@@ -22,8 +22,10 @@ from numpy.typing import NDArray
 # A datagram whose time_boot_ms is older than the newest one by less than this is a
 # reordered duplicate; further back it is a peer that rebooted, which we accept.
 REORDER_WINDOW_MS = 5000
-# Peer positions are carried forward with their velocity by at most this much.
-EXTRAPOLATE_MAX_S = 0.5
+# Peer positions are carried forward with their velocity by at most this much: on a
+# 40 % lossy peer network 9 reports in a row go missing now and then. Carried for 1 s
+# at 5 m/s under the shaped law's 1.5 m/s^2 a report is at most 0.75 m off, held it is 5 m.
+EXTRAPOLATE_MAX_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -112,7 +114,8 @@ class PeerTable:
 
         With ``now_s`` each is carried forward with its reported velocity from when it
         was heard to now, at most ``EXTRAPOLATE_MAX_S``: a report is up to 1 / peer rate
-        old when the guidance uses it (0.1 s at 10 Hz, 0.5 m at 5 m/s).
+        old when the guidance uses it (0.1 s at 10 Hz, 0.5 m at 5 m/s), k / peer rate
+        when k - 1 reports in a row were lost, plus the network's delay.
         """
         members = self.members()
         q = _stack(members)

@@ -48,7 +48,7 @@ class Verdict(enum.Enum):
 @dataclass(frozen=True)
 class SafetyLimits:
     link_timeout_s: float = 3.0
-    position_timeout_s: float = 0.5
+    position_timeout_s: float = 1.0
     geofence_radius_m: float = 1000.0
     resume_after_link_loss: bool = False
 

@@ -89,7 +89,7 @@ BRIDGE_WATCHDOGS = (
     ("--heartbeat-wait", 30.0),
     ("--link-timeout", 3.0),
     ("--peer-timeout", 2.0),
-    ("--position-timeout", 0.5),
+    ("--position-timeout", 1.0),
 )
 
 

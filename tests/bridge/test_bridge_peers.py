@@ -82,4 +82,4 @@ def test_neighbours_are_carried_forward_with_their_velocity_to_now() -> None:
     np.testing.assert_allclose(table.positions_ne_m(5.1), [[10.3, -0.4], [20.0, 0.0]])
     # Never backwards, and never further than EXTRAPOLATE_MAX_S ahead.
     np.testing.assert_allclose(table.positions_ne_m(4.0)[0], [10.0, 0.0])
-    np.testing.assert_allclose(table.positions_ne_m(9.0)[0], [11.5, -2.0])
+    np.testing.assert_allclose(table.positions_ne_m(9.0)[0], [13.0, -4.0])

@@ -107,7 +107,7 @@ def test_watchdogs_scale_with_speed_unless_strict(tmp_path: Path) -> None:
     fast = plan_flight(load_scenario(None).with_overrides(speed=10.0), ports, tmp_path, 1)
     assert fast.mock.argv[fast.mock.argv.index("--param") + 1] == "COM_OF_LOSS_T=10"
     b = fast.bridges[0].argv
-    assert b[b.index("--link-timeout") + 1] == "30" and b[b.index("--position-timeout") + 1] == "5"
+    assert b[b.index("--link-timeout") + 1] == "30" and b[b.index("--position-timeout") + 1] == "10"
     ardu = load_scenario(None).with_overrides(speed=4.0, personality="ardupilot")
     assert "GUID_TIMEOUT=12" in plan_flight(ardu, ports, tmp_path, 1).mock.argv
     strict = plan_flight(load_scenario(None).with_overrides(speed=10.0), ports, tmp_path, 1, True)
