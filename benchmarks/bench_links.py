@@ -10,10 +10,11 @@ Every summary goes to ``--out`` (JSON lines) as it comes; the table is printed a
     .venv/bin/python benchmarks/bench_links.py --out logs/links.jsonl   # ~50 flights
     .venv/bin/python benchmarks/bench_links.py --table logs/links.jsonl
 
-Columns: success (criteria held and nf-log's success), T_conv / T_lb (median, range, of
-the successful flights), the closest pair over all runs against delta_1 (the collision
-radius), collisions, autopilot failsafes (a vehicle leaving OFFBOARD on the GCS stream),
-the bridges' link-loss and stale-position verdicts, and whether every run kept up.
+Columns: success (criteria held and nf-log's success), T_conv / T_lb counted from
+guidance start (median, range, of the successful flights), the closest pair over all
+runs against delta_1 (the collision radius), collisions, autopilot failsafes (a vehicle
+leaving OFFBOARD on the GCS stream), the bridges' link-loss and stale-position verdicts,
+and whether every run kept up.
 """
 
 from __future__ import annotations
@@ -52,6 +53,17 @@ def cells(which: str) -> list[tuple[str, str, str]]:
     return out
 
 
+def parse_cell(text: str) -> tuple[str, str, str]:
+    net, _, rest = text.partition(":")
+    loss, _, delay = rest.partition(":")
+    if net not in ("both", "autopilot", "peers") or loss not in LOSSES or delay not in DELAYS:
+        raise SystemExit(
+            f"--cell {text}: expected LINKS:LOSS:DELAY with LINKS both|autopilot|peers, "
+            f"LOSS one of {', '.join(LOSSES)}, DELAY one of {', '.join(DELAYS)}"
+        )
+    return net, loss, delay
+
+
 def _order(k: tuple[str, str, str]) -> tuple[int, int, int]:
     nets = ("both", "autopilot", "peers")
     return (nets.index(k[0]), DELAYS.index(k[2]), LOSSES.index(k[1]))
@@ -83,6 +95,7 @@ def fly(net: str, loss: str, delay: str, seed: int, args: argparse.Namespace) ->
     return {
         "net": net, "loss": loss, "delay": delay, "seed": seed, "spec": s,
         "success": d["success"], "t_conv_s": d.get("t_conv_s"), "t_lb_s": d.get("t_lb_s"),
+        "guidance_start_s": d.get("guidance_start_s"),
         "min_distance_m": d.get("min_distance_m"), "collisions": d.get("collisions"),
         "failsafes": d.get("failsafes", []),
         "link_lost": sum("-> link_lost" in e for e in safety),
@@ -95,7 +108,8 @@ def fly(net: str, loss: str, delay: str, seed: int, args: argparse.Namespace) ->
 
 def table(rows: list[dict[str, Any]]) -> str:
     head = (
-        "| links | loss | delay (sim) | success | T_conv/T_lb median (range) | closest pair m "
+        "| links | loss | delay (sim) | success | T_conv/T_lb from guidance start, median "
+        "(range) | closest pair m "
         "(delta_1 5) | collisions | failsafes | bridge link lost / stale | kept up |\n"
         "|---|---|---|---|---|---|---|---|---|---|"
     )
@@ -109,7 +123,11 @@ def table(rows: list[dict[str, Any]]) -> str:
         rs = [r for r in rows if (r["net"], r["loss"], r["delay"]) == k and "error" not in r]
         errors = sum(1 for r in rows if (r["net"], r["loss"], r["delay"]) == k and "error" in r)
         ok = [r for r in rs if r["success"]]
-        ratios = sorted(r["t_conv_s"] / r["t_lb_s"] for r in ok if r["t_conv_s"] and r["t_lb_s"])
+        ratios = sorted(
+            (r["t_conv_s"] - r["guidance_start_s"]) / r["t_lb_s"]
+            for r in ok
+            if r["t_conv_s"] and r["t_lb_s"] and r["guidance_start_s"] is not None
+        )
         ratio = (
             f"{statistics.median(ratios):.2f} ({ratios[0]:.2f}-{ratios[-1]:.2f})" if ratios else "-"
         )
@@ -130,6 +148,11 @@ def table(rows: list[dict[str, Any]]) -> str:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--cells", choices=("all", "both", "alone"), default="all")
+    p.add_argument(
+        "--cell", action="append", metavar="LINKS:LOSS:DELAY",
+        help="fly only this cell (repeatable), e.g. both:40%%:100ms; LINKS both, autopilot "
+        "or peers, DELAY 0 or 100ms",
+    )  # fmt: skip
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--speed", type=float, default=2.0)
     p.add_argument("--duration", type=float, default=300.0, help="simulated s per flight")
@@ -145,7 +168,10 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     print(f"load before: {os.getloadavg()}", file=sys.stderr)
-    for net, loss, delay in cells(args.cells):
+    todo = cells(args.cells)
+    if args.cell:
+        todo = [parse_cell(c) for c in args.cell]
+    for net, loss, delay in todo:
         for seed in range(args.runs):
             r = fly(net, loss, delay, seed, args)
             rows.append(r)
