@@ -53,7 +53,7 @@ from sitl.fly_impair import (
     plan_links,
 )
 from sitl.gcs import GcsProtocol, tcp_feed
-from sitl.plan import FlightPlan, Ports, autopilot_connects, plan_flight
+from sitl.plan import FlightPlan, Ports, autopilot_connects, peer_listens, plan_flight
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 from sitl.scenario import SIMULATORS, Scenario, load_scenario
 from sitl.supervisor import Supervisor, stderr_echo
@@ -438,7 +438,7 @@ def plan_impaired_links(
     return plan_links(
         imp,
         autopilot_connects(scenario, ports, firmware),
-        [f"127.0.0.1:{ports.peer_base + i}" for i in range(n)],
+        peer_listens(n, ports),
         scenario.sim.speed,
         free_udp_ports(2 * n),
     )
@@ -573,7 +573,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         raise BridgeError(f"no flight log from {', '.join(map(str, missing))} (see {run_dir})")
     merge([*plan.vehicle_logs, journal_path], log_path)
     scaled = scenario.sim.speed > 1.0 and not args.strict_timeouts
-    extra: dict[str, Any] = {"failsafes": list(watch.events or [])}
+    extra: dict[str, Any] = {"failsafes": list(watch.events)}
     if proxies is not None:
         extra["link_impairment"] = proxies.summary(imp)
     summary = summarize_flight(

@@ -22,7 +22,7 @@ import asyncio
 import contextlib
 import socket
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from bridge.errors import ConfigError
@@ -241,13 +241,9 @@ class ModeWatch:
     disarmed, before the harness stops the flight. ``freeze()`` ends the watch (the end
     action's mode change is not a failsafe)."""
 
-    events: list[str] | None = None
-    _offboard: dict[int, str] | None = None
+    events: list[str] = field(default_factory=list)
+    _in_offboard: set[int] = field(default_factory=set)
     _frozen: bool = False
-
-    def __post_init__(self) -> None:
-        self.events = []
-        self._offboard = {}
 
     def on_message(self, msg: Any, time_s: float | None = None) -> None:
         if self._frozen or msg.get_type() != "HEARTBEAT" or msg.get_srcComponent() != 1:
@@ -255,14 +251,13 @@ class ModeWatch:
         ap = autopilot_for_heartbeat(msg.autopilot)
         if ap is None:
             return
-        assert self._offboard is not None and self.events is not None
         sysid = msg.get_srcSystem()
         mode = ap.heartbeat_mode(msg)
         armed = is_armed(int(msg.base_mode))
         if mode == ap.offboard_mode and armed:
-            self._offboard[sysid] = mode
-        elif sysid in self._offboard:
-            del self._offboard[sysid]
+            self._in_offboard.add(sysid)
+        elif sysid in self._in_offboard:
+            self._in_offboard.discard(sysid)
             self.events.append(
                 f"vehicle {sysid}: {ap.offboard_mode} -> {mode}{'' if armed else ' (disarmed)'}"
             )

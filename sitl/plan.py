@@ -120,6 +120,11 @@ def autopilot_connects(
     return [f"udpin:127.0.0.1:{ports.base + i}" for i in range(scenario.n)]
 
 
+def peer_listens(n: int, ports: Ports) -> list[str]:
+    """Each bridge's peer socket, ``HOST:PORT``."""
+    return [f"127.0.0.1:{ports.peer_base + i}" for i in range(n)]
+
+
 def bridge_scenario(
     scenario: Scenario,
     ports: Ports,
@@ -132,10 +137,11 @@ def bridge_scenario(
     ``connects``: each bridge's autopilot URL (default: the mock's ports)."""
     if connects is None:
         connects = autopilot_connects(scenario, ports)
+    listens = peer_listens(scenario.n, ports)
     vehicles = [
         {
             "connect": connects[i],
-            "peer_listen": f"127.0.0.1:{ports.peer_base + i}",
+            "peer_listen": listens[i],
             "log": str(run_dir / f"vehicle-{i}.mcap"),
         }
         for i in range(scenario.n)
