@@ -91,14 +91,15 @@ def test_mode_watch_counts_leaving_offboard_until_frozen() -> None:
 
 @pytest.mark.slow
 def test_fly_through_lossy_delayed_links_converges_without_failsafe(tmp_path: Path) -> None:
-    """20 % loss and 100 +- 50 ms (simulated) on every autopilot link both ways and on the
-    peer network, watchdogs at their real-time values: the team still converges, no
-    autopilot leaves OFFBOARD, no bridge declares link loss (before: each did within
-    minutes, judging the link by 1 Hz heartbeats alone)."""
+    """20 % loss and 100 +- 50 ms on every autopilot link both ways and on the peer
+    network, at real time: the team still converges, no autopilot leaves OFFBOARD, no
+    bridge declares link loss (before: each did within minutes, judging the link by 1 Hz
+    heartbeats alone). Real time, not 2x with strict watchdogs: there a CPU stall of
+    0.5 s wall trips PX4's 1 s COM_OF_LOSS_T (seen once in 50 flights at load 16)."""
     out = tmp_path / "flight.mcap"
     spec = "loss=20%,delay=100ms,jitter=50ms"
     p = nf_sitl(
-        "fly", "--vehicles", "3", "--speed", "2", "--strict-timeouts", "--json",
+        "fly", "--vehicles", "3", "--speed", "1", "--duration", "150", "--json",
         "--impair-autopilot", spec, "--impair-peers", spec, "--impair-seed", "1",
         "--out", str(out), timeout=240,
     )  # fmt: skip
@@ -111,7 +112,7 @@ def test_fly_through_lossy_delayed_links_converges_without_failsafe(tmp_path: Pa
     assert links["seed"] == 1
     ap, peers = links["autopilot"], links["peers"]
     assert ap["proxies"] == 3 and peers["proxies"] == 3
-    assert ap["wall_spec"] == "loss=0.2,delay=0.05,jitter=0.025,reorder_max=0.25"
+    assert ap["wall_spec"] == "loss=0.2,delay=0.1,jitter=0.05"
     for name, c in (("autopilot up", ap["up"]), ("autopilot down", ap["down"]),
                     ("peers", peers["up"])):  # fmt: skip
         n = c["received"]
