@@ -189,13 +189,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--link-timeout",
         type=float,
         metavar="S",
-        help="heartbeat silence that counts as link loss (default 3)",
+        help="autopilot silence (no valid message of any kind) that counts as link loss "
+        "(default 3)",
     )
     t.add_argument(
         "--position-timeout",
         type=float,
         metavar="S",
-        help="own position older than this -> zero velocity (default 0.5)",
+        help="own position older than this -> zero velocity (default 1)",
     )
     t.add_argument(
         "--resume",

@@ -146,6 +146,7 @@ class Daemon:
         self.sender: CommandSender | None = None
         # Latest vehicle state.
         self.hb_at_s: float | None = None
+        self.rx_at_s: float | None = None  # last valid message from the autopilot's system
         self.mav_autopilot: int | None = None
         self.base_mode = 0
         self.custom_mode = 0
@@ -250,6 +251,8 @@ class Daemon:
         for msg in msgs:
             if self.sysid is not None and msg.get_srcSystem() != self.sysid:
                 continue
+            if self.sysid is not None:
+                self.rx_at_s = self.now()  # any valid message proves the link (safety.py)
             self.dispatcher.dispatch(msg)
             if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == 1:
                 self.signing.heard_autopilot(msg, addr, self.spec.kind == "udpin")
@@ -567,6 +570,7 @@ class Daemon:
                 failsafe_mode=ap.hold_mode if ap is not None else "",
                 stalled_at_s=self.stalled_at_s,
                 stall_s=self.stall_s,
+                link_rx_at_s=self.rx_at_s,
             ),
         )
         for text in self.safety.events[before:]:

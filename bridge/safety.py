@@ -6,16 +6,21 @@ Rules, in order of precedence:
    HEARTBEAT showing another mode, or disarmed, while the link is healthy, means someone
    else took the vehicle. Verdict ``TAKEN_OVER``, latched forever: stop commanding at
    once and never switch back.
-2. Link loss: no autopilot HEARTBEAT for ``link_timeout_s`` -> ``LINK_LOST``: stop
-   commanding and let the autopilot's own failsafe act. Our own outage counts the same:
-   if the daemon's process stalled (SIGSTOP, CPU starvation) and the vehicle shows the
-   firmware's failsafe hold within ``link_timeout_s`` after the stall ended, our
-   setpoints stopped reaching it; that is a link loss on our side, not a pilot's
-   takeover. When heartbeats return the
-   verdict is ``RESUME`` if resuming is configured *and* the vehicle is in the daemon's
-   mode or in the firmware's own failsafe hold (what an offboard-loss failsafe leaves it
-   in); any other mode then is a pilot's, so ``TAKEN_OVER``. Without resume: ``IDLE``,
-   latched.
+2. Link loss: no valid message at all from the autopilot's system (any type, not only
+   HEARTBEAT) for ``link_timeout_s`` -> ``LINK_LOST``: stop commanding and let the
+   autopilot's own failsafe act. Our own outage counts the same: if the daemon's process
+   stalled (SIGSTOP, CPU starvation) and the vehicle shows the firmware's failsafe hold
+   within ``link_timeout_s`` after the stall ended, our setpoints stopped reaching it;
+   that is a link loss on our side, not a pilot's takeover. Judging by HEARTBEAT alone
+   (1 Hz) declared a lossy link dead while its 10 Hz of positions kept arriving: at 20 %
+   loss three heartbeats in a row go missing every 2 minutes or so per vehicle.
+   QGroundControl judges a vehicle's
+   link the same way (any message but RADIO_STATUS restarts its 3.5 s timer). When the
+   link returns the verdict waits for a HEARTBEAT newer than the loss (the mode is known
+   afresh), then is ``RESUME`` if resuming is configured *and* the vehicle is in the
+   daemon's mode or in the firmware's own failsafe hold (what an offboard-loss failsafe
+   leaves it in); any other mode then is a pilot's, so ``TAKEN_OVER``. Without resume:
+   ``IDLE``, latched.
 3. Geofence: own horizontal distance from the target above ``geofence_radius_m`` ->
    ``GEOFENCE``, latched: the daemon runs its end action and stops.
 4. Stale own position: the last own GLOBAL_POSITION_INT older than
@@ -47,14 +52,15 @@ class Verdict(enum.Enum):
 @dataclass(frozen=True)
 class SafetyLimits:
     link_timeout_s: float = 3.0
-    position_timeout_s: float = 0.5
+    position_timeout_s: float = 1.0
     geofence_radius_m: float = 1000.0
     resume_after_link_loss: bool = False
 
 
 @dataclass(frozen=True)
 class SafetyInputs:
-    """One evaluation's view. ``mode`` is the name HEARTBEAT shows (None if unknown)."""
+    """One evaluation's view. ``mode`` is the name the last HEARTBEAT showed (None if
+    unknown)."""
 
     heartbeat_at_s: float | None
     position_at_s: float | None
@@ -72,6 +78,9 @@ class SafetyInputs:
     stalled_at_s: float | None = None
     #: how long that stall was (daemon clock s)
     stall_s: float = 0.0
+    #: the last valid message of any type from the autopilot's system (None: only
+    #: heartbeats are known, and they alone judge the link)
+    link_rx_at_s: float | None = None
 
 
 @dataclass
@@ -82,6 +91,7 @@ class SafetyMonitor:
     _latched: Verdict | None = None
     _link_lost: bool = False
     _our_outage: bool = False  # the last link loss was our own stall
+    _lost_at_s: float = -math.inf
 
     def evaluate(self, now_s: float, x: SafetyInputs) -> Verdict:
         v = self._decide(now_s, x)
@@ -98,11 +108,11 @@ class SafetyMonitor:
     def _decide(self, now_s: float, x: SafetyInputs) -> Verdict:
         if self._latched is not None:
             return self._latched
-        hb_fresh = (
-            x.heartbeat_at_s is not None and now_s - x.heartbeat_at_s <= self.limits.link_timeout_s
-        )
-        if x.heartbeat_at_s is not None and not hb_fresh:
-            self._link_lost = True
+        heard = _latest(x.heartbeat_at_s, x.link_rx_at_s)
+        alive = heard is not None and now_s - heard <= self.limits.link_timeout_s
+        if heard is not None and not alive:
+            if not self._link_lost:
+                self._link_lost, self._lost_at_s = True, now_s
             return Verdict.LINK_LOST
         if (
             not self._link_lost
@@ -112,9 +122,13 @@ class SafetyMonitor:
             and x.stalled_at_s is not None
             and 0.0 <= now_s - x.stalled_at_s <= self.limits.link_timeout_s
         ):
+            # The HEARTBEAT showing the hold is the news: the mode is known afresh.
             self._link_lost = self._our_outage = True
+            self._lost_at_s = x.heartbeat_at_s if x.heartbeat_at_s is not None else now_s
             return Verdict.LINK_LOST
         if self._link_lost:
+            if x.heartbeat_at_s is None or x.heartbeat_at_s < self._lost_at_s:
+                return Verdict.LINK_LOST  # messages again, but the mode is not known yet
             if not self.limits.resume_after_link_loss:
                 self._latched = Verdict.IDLE
                 return Verdict.IDLE
@@ -124,7 +138,7 @@ class SafetyMonitor:
             return Verdict.TAKEN_OVER
         if (
             x.our_mode is not None
-            and hb_fresh
+            and alive
             and (x.mode != x.our_mode or (x.armed_by_us and not x.armed))
         ):
             self._latched = Verdict.TAKEN_OVER
@@ -153,8 +167,9 @@ class SafetyMonitor:
                 f"took the vehicle ({x.mode}): our link loss, not a pilot's; stopped commanding"
             )
         if v is Verdict.LINK_LOST:
-            age = now_s - (x.heartbeat_at_s or now_s)
-            return f"no autopilot HEARTBEAT for {age:.1f} s; stopped commanding"
+            heard = _latest(x.heartbeat_at_s, x.link_rx_at_s)
+            age = now_s - (now_s if heard is None else heard)
+            return f"nothing from the autopilot for {age:.1f} s; stopped commanding"
         if v is Verdict.IDLE:
             return "link back; not resuming (resume_after_link_loss is off)"
         if v is Verdict.RESUME:
@@ -165,6 +180,11 @@ class SafetyMonitor:
             since = "never" if x.position_at_s is None else f"{now_s - x.position_at_s:.2f} s old"
             return f"own position {since}; commanding zero velocity"
         return "all clear"
+
+
+def _latest(*times: float | None) -> float | None:
+    known = [t for t in times if t is not None]
+    return max(known) if known else None
 
 
 def limit_velocity(

@@ -98,7 +98,7 @@ BRIDGE_WATCHDOGS = (
     ("--heartbeat-wait", 30.0),
     ("--link-timeout", 3.0),
     ("--peer-timeout", 2.0),
-    ("--position-timeout", 0.5),
+    ("--position-timeout", 1.0),
 )
 
 
@@ -120,6 +120,20 @@ def _script(name: str) -> str:
     return str(candidate) if candidate.exists() else name
 
 
+def autopilot_connects(
+    scenario: Scenario, ports: Ports, firmware: Sequence[FirmwareVehicle] = ()
+) -> list[str]:
+    """Each bridge's autopilot URL: the firmware's, or the mock's offboard ports."""
+    if firmware:
+        return [fw.connect for fw in firmware]
+    return [f"udpin:127.0.0.1:{ports.base + i}" for i in range(scenario.n)]
+
+
+def peer_listens(n: int, ports: Ports) -> list[str]:
+    """Each bridge's peer socket, ``HOST:PORT``."""
+    return [f"127.0.0.1:{ports.peer_base + i}" for i in range(n)]
+
+
 def bridge_scenario(
     scenario: Scenario,
     ports: Ports,
@@ -133,11 +147,12 @@ def bridge_scenario(
 
     ``connects``: each bridge's autopilot URL (default: the mock's ports)."""
     if connects is None:
-        connects = [f"udpin:127.0.0.1:{ports.base + i}" for i in range(scenario.n)]
+        connects = autopilot_connects(scenario, ports)
+    listens = peer_listens(scenario.n, ports)
     vehicles = [
         {
             "connect": connects[i],
-            "peer_listen": f"127.0.0.1:{ports.peer_base + i}",
+            "peer_listen": listens[i],
             "log": str(run_dir / f"vehicle-{i}.mcap"),
         }
         for i in range(scenario.n)
@@ -164,6 +179,8 @@ def plan_flight(
     firmware: Sequence[FirmwareVehicle] = (),
     range_ports: Sequence[int] = (),
     signing: Signing | None = None,
+    connects: Sequence[str] | None = None,
+    bridge_args: Sequence[Sequence[str]] = (),
 ) -> FlightPlan:
     """Process specs for the autopilots and one nf-bridge per vehicle.
 
@@ -173,7 +190,9 @@ def plan_flight(
     ``strict_timeouts`` (a real PX4 scales its own, from PX4_SIM_SPEED_FACTOR); the
     scenario's own ``extra_args`` (mock only) come last and win. ``signing``: every
     bridge signs with that key, and so does the mock (real ArduPilot gets it from its
-    bridge, SETUP_SIGNING; PX4 v1.16 has no signing).
+    bridge, SETUP_SIGNING; PX4 v1.16 has no signing). ``connects`` replaces the bridges'
+    autopilot URLs and ``bridge_args[i]`` is appended to bridge i's command
+    (``sitl.fly_impair`` puts proxies in between that way).
     """
     sim = scenario.sim
     mock_wd, bridge_wd = ((), ()) if strict_timeouts else watchdog_args(sim.personality, sim.speed)
@@ -197,10 +216,10 @@ def plan_flight(
     )  # fmt: skip
     if firmware:
         autopilots = tuple(fw.spec for fw in firmware)
-        connects: list[str] | None = [fw.connect for fw in firmware]
     else:
         autopilots = (ProcessSpec(name="mock", argv=mock_argv),)
-        connects = None
+    if connects is None:
+        connects = autopilot_connects(scenario, ports, firmware)
     scenario_path = run_dir / "scenario.toml"
     doc = bridge_scenario(scenario, ports, run_dir, connects, range_ports, signing)
     bridges = tuple(
@@ -211,6 +230,7 @@ def plan_flight(
                 *("--scenario", str(scenario_path), "--vehicle", str(i)),
                 *("--time-scale", f"{sim.speed:g}", "--log-start-ns", str(start_unix_ns)),
                 *bridge_wd,
+                *(bridge_args[i] if i < len(bridge_args) else ()),
             ),
         )
         for i in range(scenario.n)

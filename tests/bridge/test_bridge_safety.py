@@ -135,3 +135,30 @@ def test_other_mode_changes_stay_takeovers(mode: str, stalled_at_s: float | None
     m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
     x = replace(BASE, heartbeat_at_s=12.0, mode=mode, stalled_at_s=stalled_at_s, stall_s=1.5)
     assert m.evaluate(12.0, x) is Verdict.TAKEN_OVER
+
+
+def test_lossy_link_with_positions_arriving_is_not_lost() -> None:
+    # Heartbeats (1 Hz) lost for 5 s while positions keep arriving: the link is alive.
+    m = mon(link_timeout_s=3.0)
+    x = replace(BASE, heartbeat_at_s=10.0, position_at_s=15.0, link_rx_at_s=15.0)
+    assert m.evaluate(15.05, x) is Verdict.OK
+    assert m.events == []
+
+
+def test_silence_of_every_message_is_link_loss() -> None:
+    m = mon(link_timeout_s=3.0)
+    x = replace(BASE, heartbeat_at_s=9.0, position_at_s=10.0, link_rx_at_s=10.0)
+    assert m.evaluate(13.1, x) is Verdict.LINK_LOST
+    assert "nothing from the autopilot for 3.1 s" in m.events[0]
+
+
+def test_link_back_waits_for_a_heartbeat_newer_than_the_loss() -> None:
+    # Positions return first; the mode shown before the loss is no evidence of the mode
+    # now, so neither resume nor takeover until a new HEARTBEAT.
+    m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
+    lost = replace(BASE, heartbeat_at_s=10.0, link_rx_at_s=10.0)
+    assert m.evaluate(13.5, lost) is Verdict.LINK_LOST
+    back = replace(lost, position_at_s=14.0, link_rx_at_s=14.0)
+    assert m.evaluate(14.0, back) is Verdict.LINK_LOST
+    hb = replace(back, heartbeat_at_s=14.2, link_rx_at_s=14.2, mode="AUTO.LOITER")
+    assert m.evaluate(14.2, hb) is Verdict.RESUME

@@ -150,7 +150,7 @@ def test_killed_autopilot_is_reported_and_the_bridges_end_cleanly(
     assert f.stop("mock", signal.SIGKILL) == -signal.SIGKILL
     for i in range(3):
         wait_for(
-            lambda i=i: "link_lost: no autopilot HEARTBEAT" in f.log(f"bridge{i}"),  # type: ignore[misc]
+            lambda i=i: "link_lost: nothing from the autopilot" in f.log(f"bridge{i}"),  # type: ignore[misc]
             10,
             f"bridge{i} link loss",
         )
