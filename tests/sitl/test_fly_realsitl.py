@@ -124,5 +124,7 @@ def test_a_killed_px4_instance_ends_the_flight_and_nothing_is_left(tmp_path: Pat
     assert summary["success"] is False
     assert summary["reason"].startswith("px4-"), summary["reason"]
     assert summary["reason"].endswith("exited early with status -9 (SIGKILL)")
-    assert {"/vehicle/1/state", "/vehicle/2/state"} <= {m.topic for m in read_log(out).messages}
+    # Merged from what both bridges wrote (sysids follow the free PX4 instances).
+    states = {m.topic for m in read_log(out).messages if m.topic.endswith("/state")}
+    assert len(states - {"/target/state"}) == 2, states
     assert no_process_mentions(str(tmp_path))
