@@ -19,12 +19,15 @@ Skipped, with the reason, when NF_PX4_SITL / NF_ARDUPILOT_SITL is not set.
 
 from __future__ import annotations
 
+import bisect
+import math
 import signal
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
-from bridge_fleet import wait_for
+from bridge_fleet import default_mission, wait_for
 from sitl_team import SitlTeam
 
 from bridge.mavlink.autopilots import AUTOPILOTS
@@ -183,3 +186,81 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
         "v2 to land",
         detail=team.describe,
     )
+
+
+def _closest_m(team: SitlTeam, after_t_s: float) -> float:
+    """Smallest distance between vehicles 0 and 1 after ``after_t_s``: each sample of 0
+    against 1's latest sample at or before it (boot clocks agree to a few ms here)."""
+    f = team.mission.frame
+    other = team.samples_after(1, after_t_s)
+    times = [s.t_s for s in other]
+    best = math.inf
+    for a in team.samples_after(0, after_t_s):
+        k = bisect.bisect_right(times, a.t_s) - 1
+        if k >= 0:
+            b = other[k]
+            d = np.subtract(f.to_ne_m(a.lat_deg, a.lon_deg), f.to_ne_m(b.lat_deg, b.lon_deg))
+            best = min(best, math.hypot(*d))
+    return best
+
+
+@pytest.mark.parametrize("sim", ["px4", "ardupilot"])
+def test_frozen_bridge_on_real_firmware(sim: str, tmp_path: Path) -> None:
+    """One bridge of two SIGSTOPped for 6 s simulated while its vehicle flies, then
+    continued. ArduCopter keeps GUIDED and stops after GUID_TIMEOUT: the thawed bridge
+    flies on. PX4 leaves OFFBOARD after COM_OF_LOSS_T for its default failsafe, POSCTL
+    (a descent), which is not the hold a bridge may resume from (it could be a pilot's):
+    the thawed bridge stops commanding and leaves the vehicle to the firmware. Either way the stall
+    is reported and the two never come within delta_1."""
+    ap = AUTOPILOTS[sim]
+    team = SitlTeam(sim, 2, tmp_path, speed=SPEED[sim], mission=default_mission(2))
+    try:
+        team.start_firmware()
+        team.start_watcher()
+        for i in range(2):
+            team.start_bridge(i)
+        flying = wait_for(
+            lambda: (
+                (s := team.latest(0)) is not None and _flying(team, 0) and s.speed_m_s > 1.0 and s
+            ),
+            150,
+            "v0 flying under control",
+            detail=team.describe,
+        )
+        team.signal("bridge0", signal.SIGSTOP)
+        try:
+            wait_for(
+                lambda: (s := team.latest(0)) is not None and s.t_s > flying.t_s + 6.0,
+                30,
+                "6 s simulated",
+                detail=team.describe,
+            )
+        finally:
+            team.signal("bridge0", signal.SIGCONT)
+        wait_for(lambda: "event loop stalled" in team.log("bridge0"), 10, "the stall reported")
+        if sim == "px4":
+            # A stall longer than the link timeout is a link loss (then idle: no
+            # --resume); a shorter one that PX4's failsafe followed, a takeover (POSCTL).
+            wait_for(
+                lambda: any(v in team.log("bridge0") for v in ("-> idle", "-> taken_over")),
+                20,
+                "bridge0 stands down",
+                detail=team.describe,
+            )
+            t = team.latest(0)
+            assert t is not None
+            wait_for(lambda: (s := team.latest(0)) is not None and s.t_s > t.t_s + 2.0, 20, "2 s")
+            assert team.mode(0) == PX4_OFFBOARD_LOSS_MODE, "the bridge must not take it back"
+        else:
+            wait_for(
+                lambda: (s := team.latest(0)) is not None and s.speed_m_s > 1.0,
+                30,
+                "v0 flying again",
+                detail=team.describe,
+            )
+            assert team.mode(0) == ap.offboard_mode
+        assert team.procs["bridge0"].poll() is None
+        closest = _closest_m(team, flying.t_s - 5.0)
+        assert closest > team.mission.collision_radius_m, closest
+    finally:
+        team.close()
