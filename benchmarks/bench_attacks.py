@@ -36,7 +36,6 @@ import signal
 import socket
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -45,7 +44,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "bridge"))
 
-from bridge_fleet import Fleet, wait_for
+from bridge_fleet import DatagramRecorder, Fleet, wait_for
 
 from bridge.mavlink.autopilots import AUTOPILOTS
 from bridge.mavlink.codec import MavlinkCodec
@@ -54,33 +53,6 @@ N = 5
 PHANTOM_SYSID = 99
 NEIGHBOUR = 2  # the vehicle the phantom sits next to (sysid)
 FORGED = 3  # the vehicle whose autopilot HEARTBEAT is forged (sysid)
-
-
-class Recorder:
-    """Keeps every datagram a bridge sends to it, with its arrival time."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = int(self.sock.getsockname()[1])
-        self.datagrams: list[bytes] = []
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                data, _ = self.sock.recvfrom(65536)
-            except (TimeoutError, OSError):
-                continue
-            self.datagrams.append(data)
-
-    def close(self) -> None:
-        self._stop = True
-        self._thread.join(timeout=2)
-        self.sock.close()
 
 
 def _angle_deg(ne: np.ndarray) -> float:
@@ -149,7 +121,7 @@ FOREIGN = re.compile(r"ignored (\d+) datagrams from addresses other than the aut
 
 def run_one(kind: str, signing: bool, attack_s: float, tmp: Path) -> dict[str, Any]:
     fleet = Fleet(N, "px4", speed=10.0, tmp=tmp)
-    recorder = Recorder()
+    recorder = DatagramRecorder()
     key = tmp / "team.key"
     key.write_text("ab" * 32)
     key.chmod(0o600)

@@ -74,6 +74,34 @@ def wait_for(
     raise AssertionError(why if detail is None else f"{why}\n{detail()}")
 
 
+class DatagramRecorder:
+    """A UDP socket on an OS-assigned port that keeps every datagram sent to it (a spy
+    on a bridge's peer traffic, to count or replay what it sent)."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = int(self.sock.getsockname()[1])
+        self.datagrams: list[bytes] = []
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                data, _ = self.sock.recvfrom(65536)
+            except (TimeoutError, OSError):
+                continue
+            self.datagrams.append(data)
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(timeout=2)
+        self.sock.close()
+
+
 @dataclass
 class Sample:
     t_s: float

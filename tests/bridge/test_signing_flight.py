@@ -8,43 +8,15 @@ from __future__ import annotations
 
 import signal
 import socket
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from bridge_fleet import Fleet, wait_for
+from bridge_fleet import DatagramRecorder, Fleet, wait_for
 
 from bridge.mavlink.codec import MavlinkCodec, datagram_frames
 
 pytestmark = pytest.mark.slow
-
-
-class Spy:
-    """A UDP socket that keeps every datagram a bridge sends it (to replay them later)."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.2)
-        self.port = int(self.sock.getsockname()[1])
-        self.datagrams: list[bytes] = []
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                data, _ = self.sock.recvfrom(65536)
-            except (TimeoutError, OSError):
-                continue
-            self.datagrams.append(data)
-
-    def close(self) -> None:
-        self._stop = True
-        self._thread.join(timeout=2)
-        self.sock.close()
 
 
 @pytest.fixture
@@ -62,7 +34,7 @@ def test_signed_team_converges_and_refuses_unsigned_and_replayed_peer_reports(
     key = tmp_path / "team.key"
     key.write_text("correct horse battery staple\n")
     key.chmod(0o600)
-    spy = Spy()
+    spy = DatagramRecorder()
     try:
         fleet.start_mock()
         for i in range(3):
