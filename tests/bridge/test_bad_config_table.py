@@ -1,22 +1,30 @@
 """docs/bridge.md's table of bad configurations is what the commands really print.
 
-Each row's command runs as a process from the repository's root; it must exit 2 and end
-its stderr with the row's message, and print nothing else but argparse's usage lines.
+Each row's command runs through its entry point (``bridge.cli.main``, ``sitl.cli.main``)
+in this process, from the repository's root, as the console script would run it: it must
+exit 2 and end stderr with the row's message, printing nothing else but argparse's usage
+lines. (In-process, not 28 interpreter start-ups: those, beside a flight test on the
+other worker, starved it of CPU.)
 """
 
 from __future__ import annotations
 
 import re
 import shlex
-import subprocess
-import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import pytest
 
+from bridge import cli as bridge_cli
+from sitl import cli as sitl_cli
+
 ROOT = Path(__file__).resolve().parents[2]
-BIN = Path(sys.executable).parent
 ROW = re.compile(r"^\| (?P<what>[^|]+) \| `(?P<cmd>[^`]+)` \| `(?P<msg>.+)` \|$")
+MAINS: dict[str, Callable[[Sequence[str] | None], int]] = {
+    "nf-bridge": bridge_cli.main,
+    "nf-sitl": sitl_cli.main,
+}
 
 
 def _rows() -> list[tuple[str, str, str]]:
@@ -28,13 +36,24 @@ def _rows() -> list[tuple[str, str, str]]:
 
 
 @pytest.mark.parametrize(("what", "cmd", "message"), _rows(), ids=[r[0] for r in _rows()])
-def test_the_documented_message_is_printed(what: str, cmd: str, message: str) -> None:
-    argv = shlex.split(cmd)
-    argv[0] = str(BIN / argv[0])
-    if argv[1:2] == ["fly"]:
+def test_the_documented_message_is_printed(
+    what: str,
+    cmd: str,
+    message: str,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.chdir(ROOT)
+    program, *argv = shlex.split(cmd)
+    if argv[:1] == ["fly"]:
         argv += ["--dry-run", "--out", "/nonexistent-dir/never-written.mcap"]
-    p = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2, (what, p.returncode, p.stderr[-2000:])
-    lines = p.stderr.strip().splitlines()
+    monkeypatch.setattr("sys.argv", [program, *argv])  # argparse names the program from it
+    try:
+        code = MAINS[program](argv)
+    except SystemExit as exc:  # argparse's own errors
+        code = int(exc.code or 0)
+    err = capsys.readouterr().err
+    assert code == 2, (what, code, err[-2000:])
+    lines = err.strip().splitlines()
     assert lines[-1] == message, what
-    assert len(lines) == 1 or lines[0].startswith("usage:"), p.stderr
+    assert len(lines) == 1 or lines[0].startswith("usage:"), err

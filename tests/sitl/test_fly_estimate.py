@@ -22,10 +22,16 @@ pytestmark = pytest.mark.slow
 NEES_999 = 13.8
 
 
-def _fly(tmp_path: Path, *extra: str, speed: float = 10.0) -> dict:  # type: ignore[type-arg]
+# 4x, not 10x: four vehicles at 10x ask for about 2.5 cores (docs/sitl.md, "Keeping up").
+# With the other test worker busy, a CI run's commands reached the autopilots 2 to 9 s
+# (simulated) late, and the team took 216 s to converge: past what the test allows.
+SPEED = 4.0
+
+
+def _fly(tmp_path: Path, *extra: str) -> dict:  # type: ignore[type-arg]
     out = tmp_path / "flight.mcap"
     p = nf_sitl(
-        "fly", "--vehicles", "4", "--speed", f"{speed:g}", "--estimate", "--duration", "300",
+        "fly", "--vehicles", "4", "--speed", f"{SPEED:g}", "--estimate", "--duration", "300",
         "--json", "--out", str(out), *extra, timeout=200,
     )  # fmt: skip
     assert p.returncode in (0, 1), p.stderr[-3000:]
@@ -36,7 +42,8 @@ def _fly(tmp_path: Path, *extra: str, speed: float = 10.0) -> dict:  # type: ign
 
 def test_a_fixed_target_is_found_from_ranges_and_surrounded(tmp_path: Path) -> None:
     summary = _fly(tmp_path)
-    why = {k: summary.get(k) for k in ("reason", "target_error_m", "nees", "pcrlb_m")}
+    keys = ("reason", "kept_up", "command_latency", "target_error_m", "nees", "pcrlb_m")
+    why = {k: summary.get(k) for k in keys}
     # The mission about the truth; the bridges were given only a prior 30 m wide.
     assert summary["success"] is True, why
     assert summary["collisions"] == 0 and summary["min_distance_m"] >= 5.0
@@ -71,7 +78,7 @@ def test_a_moving_target_is_followed(tmp_path: Path) -> None:
     # At 4x: at 10x the commands' latency, tens of ms of wall time, is several tenths of
     # a second simulated, and a team chasing a target at 1.1 m/s lags it by the criteria's
     # margin (docs/sitl.md, "Flying on the estimate"); one loaded CI run missed there.
-    summary = _fly(tmp_path, "--target-velocity", "1,0.5", speed=4.0)
+    summary = _fly(tmp_path, "--target-velocity", "1,0.5")
     why = {k: summary.get(k) for k in ("reason", "target_error_m", "nees", "radial_error")}
     assert summary["success"] is True, why
     assert summary["target_error_m"] < 1.0 and summary["nees"] < NEES_999, why
