@@ -111,20 +111,25 @@ def test_a_folder_that_is_no_build_is_named(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.xdist_group("realsitl")
 @pytest.mark.timeout(240)
-def test_a_killed_px4_instance_ends_the_flight_and_nothing_is_left(tmp_path: Path) -> None:
-    """A real PX4 SITL process SIGKILLed mid-flight: the harness names it and its signal,
+@pytest.mark.parametrize(
+    ("sim", "victim"), [("px4", "px4-bin/px4"), ("ardupilot", "arducopter -S")]
+)
+def test_a_killed_sitl_instance_ends_the_flight_and_nothing_is_left(
+    sim: str, victim: str, tmp_path: Path
+) -> None:
+    """A real SITL process SIGKILLed mid-flight: the harness names it and its signal,
     stops the bridges and the other instance, merges the logs and exits 1."""
-    if not os.environ.get(ENV_VARS["px4"]):
-        pytest.skip(f"{ENV_VARS['px4']} is not set: no px4 SITL build to fly (docs/sitl.md)")
+    if not os.environ.get(ENV_VARS[sim]):
+        pytest.skip(f"{ENV_VARS[sim]} is not set: no {sim} SITL build to fly (docs/sitl.md)")
     out = tmp_path / "flight.mcap"
-    p = fly_and_kill("px4-bin/px4", "fly", "--sim", "px4", "--vehicles", "2", "--speed", "2",
-                     "--json", "--out", str(out), timeout=150)  # fmt: skip
+    p = fly_and_kill(victim, "fly", "--sim", sim, "--vehicles", "2", "--speed",
+                     f"{SPEED[sim]:g}", "--json", "--out", str(out), timeout=150)  # fmt: skip
     assert p.returncode == 1, p.stderr[-3000:]
     summary = json.loads(p.stdout)
     assert summary["success"] is False
-    assert summary["reason"].startswith("px4-"), summary["reason"]
+    assert summary["reason"].startswith(f"{sim}-"), summary["reason"]
     assert summary["reason"].endswith("exited early with status -9 (SIGKILL)")
-    # Merged from what both bridges wrote (sysids follow the free PX4 instances).
+    # Merged from what both bridges wrote (sysids follow the free SITL instances).
     states = {m.topic for m in read_log(out).messages if m.topic.endswith("/state")}
     assert len(states - {"/target/state"}) == 2, states
     assert no_process_mentions(str(tmp_path))
