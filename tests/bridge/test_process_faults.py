@@ -7,12 +7,16 @@ stretched watchdogs). The vehicle whose bridge fails is sysid 1 (bridge 0).
 from __future__ import annotations
 
 import signal
+import socket
 import subprocess
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from bridge_fleet import Fleet, wait_for
+from bridge_fleet import BIN, Fleet, free_udp_port, wait_for
+from pymavlink.dialects.v20 import common as mavlink
 
 pytestmark = pytest.mark.slow
 
@@ -158,3 +162,52 @@ def test_killed_autopilot_is_reported_and_the_bridges_end_cleanly(
         assert f.alive(f"bridge{i}")
         assert f.stop(f"bridge{i}", signal.SIGTERM) == 0
         assert "end action skipped: not commanding" in f.log(f"bridge{i}")
+
+
+def heartbeats_to(port: int, stop: threading.Event) -> None:
+    """A PX4 autopilot that says nothing but HEARTBEAT (disarmed), about 1 kHz."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        while not stop.is_set():
+            hb = mavlink.MAVLink_heartbeat_message(2, 12, 81, 0x30000, 3, 3)
+            sock.sendto(hb.pack(mav), ("127.0.0.1", port))
+            time.sleep(0.001)
+
+
+def test_sigint_to_a_delayed_bridge_that_is_not_flying_exits(tmp_path: Path) -> None:
+    """SIGINT reaching a bridge that the CPU ran late, with a backlog of HEARTBEATs queued.
+
+    A bridge that is not flying skips its end action without awaiting anything, so its
+    tick task is cancelled once. On Python 3.11, ``asyncio.wait_for`` drops that cancel
+    when the awaited wake-up fires in the same loop pass, and a backlog of datagrams, read
+    one per pass and each waking the loop, makes that all but certain: with it the bridge
+    hung here 20 times in 20 (the cause of a flaky ``test_link_loss_and_return[False]``
+    under ``-n 2``). SIGSTOP, SIGINT, SIGCONT stands in for the busy CPU."""
+    port = free_udp_port()
+    stop = threading.Event()
+    sender = threading.Thread(target=heartbeats_to, args=(port, stop), daemon=True)
+    sender.start()
+    try:
+        for attempt in range(3):
+            out = tmp_path / f"bridge{attempt}.log"
+            with open(out, "wb") as log:
+                p = subprocess.Popen(
+                    [str(BIN / "nf-bridge"), "--connect", f"udpin:127.0.0.1:{port}",
+                     "--target", "47.0,8.0", "--time-scale", "10", "-v"],
+                    stdout=log, stderr=subprocess.STDOUT,
+                )  # fmt: skip
+            try:
+                wait_for(lambda o=out: "HEARTBEAT" in o.read_text(), 20, "the bridge hears it")  # type: ignore[misc]
+                p.send_signal(signal.SIGSTOP)
+                time.sleep(0.3)  # HEARTBEATs queue in the socket meanwhile
+                p.send_signal(signal.SIGINT)
+                p.send_signal(signal.SIGCONT)
+                assert p.wait(5.0) == 0, out.read_text()[-1500:]
+                assert "end action skipped" in out.read_text()
+            finally:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(5)
+    finally:
+        stop.set()
+        sender.join(2)
