@@ -35,12 +35,10 @@ from numpy.typing import NDArray
 from bridge.boottime import BootClock
 from bridge.clock import MonotonicRateClock
 from bridge.config import BridgeConfig
-from bridge.drift import DriftEstimator
 from bridge.errors import BridgeError, ConfigError
 from bridge.estimation.team_filter import FilterSpec
-from bridge.frames import MissionFrame, yaw_towards_rad
-from bridge.guidance import NFStep, nf_step
-from bridge.guidance.shaping import CommandShaper
+from bridge.frames import MissionFrame
+from bridge.guidance import NFStep
 from bridge.mavlink.autopilots import MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW, is_armed
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.commands import CommandSender
@@ -62,9 +60,8 @@ from bridge.safety import (
     SafetyLimits,
     SafetyMonitor,
     Verdict,
-    altitude_hold_vz_m_s,
-    limit_velocity,
 )
+from bridge.setpoint_law import GuidanceInputs, SetpointLaw
 from bridge.signing_io import SigningShell
 from bridge.tracking_io import TrackingShell
 
@@ -159,15 +156,9 @@ class Daemon:
         self.frame: MissionFrame | None = None
         self.target_ne_m = np.zeros(2)
         self.boot_clock = BootClock()
-        self.drift = (
-            DriftEstimator(cfg.drift_tau_s, cfg.drift_max_m_s) if cfg.drift_compensation else None
-        )
-        self._nf_sent = False  # the setpoint in force is a guidance one
-        # The shaped law's acceleration and closing-speed limits (bridge/guidance/shaping.py).
-        self.shaper = CommandShaper(cfg.mission) if cfg.mission.law == "shaped" else None
-        self._shaped_at_s: float | None = None
+        # The setpoint: NF step, shaping, drift compensation, limits (bridge/setpoint_law.py).
+        self.law = SetpointLaw(cfg)
         self._step_at_s: float | None = None  # the instant of the setpoint being computed
-        self._drift_at_s = -math.inf
         # Commanding.
         self.commanding = True  # False once taken over / link lost / ended
         self.ending = False
@@ -179,7 +170,6 @@ class Daemon:
         self.stalled_at_s: float | None = None  # when the last stall ended (our clock)
         self.stall_s = 0.0
         self.last_step: NFStep | None = None
-        self._team_checked: int | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
         self._fatal: Outcome | None = None
         self._wake = asyncio.Event()
@@ -438,99 +428,39 @@ class Daemon:
                 vd_m_s=vel_ned_m_s[2], yaw_rad=yaw_rad, type_mask=TYPE_MASK_VELOCITY_YAW,
             )  # fmt: skip
 
-    def _yaw(self) -> float:
-        if self.own_ne_m is None:
-            return 0.0
-        return yaw_towards_rad(self.own_ne_m, self.target_ne_m)
-
-    def _vz(self) -> float:
-        if self.rel_alt_m is None:
-            return 0.0
-        return altitude_hold_vz_m_s(
-            self.rel_alt_m,
-            self.cfg.altitude_m,
-            self.cfg.altitude_gain_1_s,
-            self.cfg.climb_speed_m_s,
-        )
-
     def _compute(self, now: float) -> tuple[NDArray[np.float64], float] | None:
-        """The setpoint to send now, or None to send nothing."""
-        sp = self._setpoint(now)
-        if sp is None or sp[2] is False:
-            self._nf_sent = False
-            if self.drift is not None:
-                self.drift.reset()
-            if self.shaper is not None:
-                self.shaper.reset()
-                self._shaped_at_s = None
-        return None if sp is None else (sp[0], sp[1])
-
-    def _compensate(self, vel_ne_m_s: NDArray[np.float64]) -> NDArray[np.float64]:
-        """u_sent = u_nf - w_hat (bridge/drift.py), updated with each new own-velocity sample
-        against the guidance setpoint in force when it was measured."""
-        if self.drift is None:
-            return vel_ne_m_s
-        gpi, at_s = self.gpi, self.gpi_at_s
-        if (
-            self._nf_sent
-            and gpi is not None
-            and at_s is not None
-            and at_s > self._drift_at_s
-            and self.last_setpoint is not None
-        ):
-            measured = np.array([gpi.vx, gpi.vy], dtype=np.float64) / 100.0
-            self.drift.update(at_s, measured, self.last_setpoint[0][:2])
-            self._drift_at_s = at_s
-        self._nf_sent = True
-        return np.asarray(vel_ne_m_s - self.drift.estimate_ne_m_s)
-
-    def _setpoint(self, now: float) -> tuple[NDArray[np.float64], float, bool] | None:
-        """(velocity NED, yaw, whether it is a guidance setpoint), or None."""
-        if not self.commanding:
-            return None
+        """The setpoint to send now (velocity NED, yaw), or None to send nothing."""
+        law, own, target = self.law, self.own_ne_m, self.target_ne_m
         kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
-        if kind is SetpointKind.NONE:
+        if not self.commanding or kind is SetpointKind.NONE:
+            law.reset()
             return None
-        if kind is SetpointKind.ZERO:
-            return np.zeros(3), self._yaw(), False
-        if self.safety.verdict is Verdict.STALE or self.own_ne_m is None:
-            # Not even the altitude hold: closing a loop on an old altitude oscillates.
-            return np.zeros(3), self._yaw(), False
+        if kind is SetpointKind.ZERO or self.safety.verdict is Verdict.STALE or own is None:
+            return law.hover(own, target)
         if kind is SetpointKind.CLIMB:
-            return np.array([0.0, 0.0, self._vz()]), self._yaw(), False
+            return law.climb(own, self.rel_alt_m, target)
         nb = self.peers.positions_ne_m(now)
-        n_team = len(nb) + 1
-        if n_team != self._team_checked:
-            self._team_checked = n_team
-            try:
-                self.cfg.mission.check_team(n_team)
-            except ConfigError as exc:
-                self.event("warning", f"team of {n_team} does not fit: {exc}")
         obstacles = self.peers.obstacles_ne_m()
         target, feed_forward = self._guidance_target()
-        step = nf_step(self.own_ne_m, nb, target, self.cfg.mission, obstacles)
-        self.last_step = step
+        t = self.sim_time_s()
+        gpi = self.gpi
+        measured = None
+        if gpi is not None and self.gpi_at_s is not None:
+            measured = (self.gpi_at_s, np.array([gpi.vx, gpi.vy], dtype=np.float64) / 100.0)
+        sp = law.guidance(
+            GuidanceInputs(t, own, self.rel_alt_m, nb, obstacles, target, feed_forward, measured)
+        )
+        if sp.team_warning is not None:
+            self.event("warning", sp.team_warning)
+        self.last_step = sp.step
+        self._step_at_s = t
         if self._flog is not None and self.sysid is not None:
             self._flog.guidance(
-                self.sysid, self.sim_time_s(), own_ne_m=self.own_ne_m, neighbours_ne_m=nb,
-                target_ne_m=target, step=step,
-                neighbour_ids=[p.sysid for p in self.peers.members()],
+                self.sysid, t, own_ne_m=own, neighbours_ne_m=nb, target_ne_m=target,
+                step=sp.step, neighbour_ids=[p.sysid for p in self.peers.members()],
                 obstacles_ne_m=obstacles, obstacle_ids=[p.sysid for p in self.peers.lost()],
             )  # fmt: skip
-        vel_ne = np.asarray(step.vel_ne_m_s, dtype=np.float64) + feed_forward
-        if self.shaper is not None:
-            # On the autopilot's clock, which the logged setpoints carry too: our own
-            # clock's offset to it is re-estimated as stamps arrive, by ms under load.
-            t = self.sim_time_s()
-            dt = 0.0 if self._shaped_at_s is None else t - self._shaped_at_s
-            self._shaped_at_s = self._step_at_s = t
-            others = np.concatenate([np.reshape(nb, (-1, 2)), np.reshape(obstacles, (-1, 2))])
-            valid = np.ones(others.shape[0], dtype=bool)
-            vel_ne = self.shaper.step(vel_ne, self.own_ne_m, others, valid, dt)
-        vel_ne = self._compensate(vel_ne)
-        vel = np.array([vel_ne[0], vel_ne[1], self._vz()], dtype=np.float64)
-        vel = limit_velocity(vel, self.cfg.mission.max_speed_m_s, self.cfg.climb_speed_m_s)
-        return vel, self._yaw(), True
+        return sp.vel_ned_m_s, sp.yaw_rad
 
     def _guidance_target(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Where guidance puts the circle, and the target velocity to add to the command:
