@@ -353,14 +353,21 @@ class Fleet:
             return p.wait(timeout_s)
         except subprocess.TimeoutExpired:
             p.kill()
-            return p.wait(5)
+            return p.wait(30)  # SIGKILL always ends it; a starved machine may take a while
 
     def close(self) -> None:
+        """Stop every process, each even if stopping another failed (then raise that)."""
+        failed: list[BaseException] = []
         for name in [k for k in self.procs if k != "mock"] + ["mock"]:
             if name in self.procs:
-                self.stop(name, timeout_s=3.0)
+                try:
+                    self.stop(name, timeout_s=3.0)
+                except Exception as exc:
+                    failed.append(exc)
         if self.gcs is not None:
             self.gcs.close()
+        if failed:
+            raise failed[0]
 
     def log(self, name: str) -> str:
         if self.tmp is None:

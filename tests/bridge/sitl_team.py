@@ -239,6 +239,6 @@ class SitlTeam:
                 p.wait(5)
             except subprocess.TimeoutExpired:
                 p.kill()
-                p.wait(5)
+                p.wait(30)  # SIGKILL always ends it; a starved machine may take a while
         if self.watcher is not None:
             self.watcher.close()
