@@ -1,29 +1,28 @@
 """COMMAND_LONG / COMMAND_INT and SET_MODE: arming, mode changes and take-off, with the
 refusals each personality gives (docs/mock_autopilot.md has the table).
 
-A mixin of :class:`mock_autopilot.vehicle.Vehicle`: the handlers decide and answer (exactly
-one COMMAND_ACK per command, in the same call); the state changes themselves are the
-vehicle's primitives (``_arm``, ``_disarm``, ``_set_mode``, ``_set_hold_here``).
+:class:`CommandHandlers` decides and answers (exactly one COMMAND_ACK per command, in the
+same call); the state changes themselves are a :class:`Pilot`'s transitions (``arm``,
+``disarm``, ``set_mode``, ``start_takeoff``), which
+:class:`mock_autopilot.flight.Flight` provides. Commands it does not know go to a
+fallback (the ground-station protocol's), then get UNSUPPORTED.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, cast
+from collections.abc import Callable
+from typing import Protocol
 
+from bridge.mavlink.autopilots import Autopilot
 from bridge.mavlink.codec import mavlink2
-from mock_autopilot import telemetry
 from mock_autopilot.mavconst import (
     ACCEPTED,
     CMD_ARM_DISARM,
     CMD_DO_SET_MODE,
-    CMD_GET_MESSAGE_INTERVAL,
     CMD_NAV_LAND,
     CMD_NAV_RTL,
     CMD_NAV_TAKEOFF,
-    CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-    CMD_REQUEST_MESSAGE,
-    CMD_SET_MESSAGE_INTERVAL,
     DENIED,
     FAILED,
     FORCE_MAGIC,
@@ -33,46 +32,65 @@ from mock_autopilot.mavconst import (
     UNSUPPORTED,
     LandedState,
 )
+from mock_autopilot.params import ParamStore
+from mock_autopilot.personality import Personality
+from mock_autopilot.state import Counters, ForUs, Handler, Msg, Say, Send, Status
 
-if TYPE_CHECKING:
-    from mock_autopilot import physics
-    from mock_autopilot.params import ParamStore
-    from mock_autopilot.personality import Personality
-    from mock_autopilot.vehicle import Setpoint, Vehicle, VehicleConfig, _Counters
+__all__ = ["CommandHandlers", "Pilot"]
 
-Msg = Any  # a pymavlink MAVLink_message
+#: A fallback for the commands not handled here: the result, or None (not known either).
+OtherCommand = Callable[[int, tuple[float, ...], float], "int | None"]
+
+
+class Pilot(Protocol):
+    """What a command may read and do to the vehicle."""
+
+    @property
+    def status(self) -> Status: ...
+    @property
+    def params(self) -> ParamStore: ...
+
+    def stream_flowing(self, now_s: float) -> bool: ...
+    def arm(self, now_s: float) -> None: ...
+    def disarm(self, reason: str) -> None: ...
+    def set_mode(self, mode: str, reason: str) -> None: ...
+    def start_takeoff(self, alt_m: float) -> None: ...
 
 
 class CommandHandlers:
     """Command handling (see the module docstring)."""
 
-    if TYPE_CHECKING:  # provided by Vehicle and GcsProtocol
-        cfg: VehicleConfig
-        p: Personality
-        params: ParamStore
-        state: physics.VehicleState
-        mode: str
-        armed: bool
-        landed: LandedState
-        setpoint: Setpoint | None
-        counters: _Counters
-        _outbox: list[Msg]
-        _took_off: bool
-        _takeoff_down_m: float
+    def __init__(
+        self,
+        personality: Personality,
+        home_alt_m: float,
+        pilot: Pilot,
+        counters: Counters,
+        *,
+        other: OtherCommand,
+        for_us: ForUs,
+        send: Send,
+        say: Say,
+    ) -> None:
+        self.p = personality
+        self.ap: Autopilot = personality.autopilot
+        self.home_alt_m = home_alt_m
+        self.pilot = pilot
+        self.status = pilot.status
+        self.params = pilot.params
+        self.counters = counters
+        self._other = other
+        self._for_us = for_us
+        self._send = send
+        self._say = say
 
-        ap: Any  # AutopilotSpec of the personality
-
-        def _for_us(self, target_system: int, target_component: int | None = None) -> bool: ...
-        def _say(self, severity: int, text: str) -> None: ...
-        def _arm(self, now_s: float) -> None: ...
-        def _disarm(self, reason: str) -> None: ...
-        def _set_mode(self, mode: str, reason: str) -> None: ...
-        def _set_hold_here(self) -> None: ...
-        def ekf_ready(self, now_s: float) -> bool: ...
-        def stream_flowing(self, now_s: float) -> bool: ...
-        def _cmd_set_message_interval(self, p: tuple[float, ...], now_s: float) -> int: ...
-        def _cmd_get_message_interval(self, p: tuple[float, ...]) -> int: ...
-        def _cmd_request_message(self, p: tuple[float, ...], now_s: float) -> int: ...
+    def handlers(self) -> dict[str, Handler]:
+        """Inbound message type -> handler(msg, now_s)."""
+        return {
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode_msg,
+        }
 
     def _on_command_long(self, msg: Msg, now_s: float) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
@@ -92,7 +110,7 @@ class CommandHandlers:
             result = self._run_command(command, p, now_s)
         except (ValueError, OverflowError):
             result = DENIED
-        self._outbox.append(
+        self._send(
             mavlink2.MAVLink_command_ack_message(
                 command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
             )
@@ -109,15 +127,9 @@ class CommandHandlers:
             return self._request_mode(self.ap.land_mode, now_s)
         if command == CMD_NAV_RTL:
             return self._request_mode(self.ap.rtl_mode, now_s)
-        if command == CMD_SET_MESSAGE_INTERVAL:
-            return self._cmd_set_message_interval(p, now_s)
-        if command == CMD_GET_MESSAGE_INTERVAL:
-            return self._cmd_get_message_interval(p)
-        if command == CMD_REQUEST_MESSAGE:
-            return self._cmd_request_message(p, now_s)
-        if command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._outbox.append(telemetry.autopilot_version(cast("Vehicle", self)))
-            return ACCEPTED
+        other = self._other(command, p, now_s)
+        if other is not None:
+            return other
         self._say(SEV_WARNING, f"Command {command} unsupported")
         return UNSUPPORTED
 
@@ -127,23 +139,23 @@ class CommandHandlers:
             return DENIED
         refused = DENIED if self.p.name == "px4" else FAILED
         if p[0] >= 0.5:
-            if self.armed:
+            if self.status.armed:
                 return ACCEPTED
             if not force and self.p.name == "px4":
-                if not self.ekf_ready(now_s):
+                if not self.status.ekf_ready(now_s):
                     self._say(SEV_CRITICAL, "Arming denied: estimator not ready")
                     return refused
-                if self.mode == "OFFBOARD" and not self.stream_flowing(now_s):
+                if self.status.mode == "OFFBOARD" and not self.pilot.stream_flowing(now_s):
                     self._say(SEV_CRITICAL, "Arming denied: offboard setpoints not streaming")
                     return TEMPORARILY_REJECTED
-            self._arm(now_s)
+            self.pilot.arm(now_s)
             return ACCEPTED
-        if not self.armed:
+        if not self.status.armed:
             return ACCEPTED
-        if self.landed != LandedState.ON_GROUND and not force:
+        if self.status.landed != LandedState.ON_GROUND and not force:
             self._say(SEV_CRITICAL, "Disarming denied: not landed")
             return refused
-        self._disarm("command")
+        self.pilot.disarm("command")
         return ACCEPTED
 
     def _cmd_set_mode(self, p: tuple[float, ...], now_s: float) -> int:
@@ -160,63 +172,62 @@ class CommandHandlers:
 
     def _px4_request_mode(self, mode: str, now_s: float) -> int:
         if mode == "OFFBOARD":
-            in_flight = self.armed and self.landed != LandedState.ON_GROUND
-            if in_flight and not self.stream_flowing(now_s):
+            in_flight = self.status.armed and self.status.landed != LandedState.ON_GROUND
+            if in_flight and not self.pilot.stream_flowing(now_s):
                 # Seen on PX4 v1.16: ACK says ACCEPTED, the mode does not change.
                 self._say(SEV_WARNING, "Offboard not available: no setpoints")
                 return ACCEPTED
-            self._set_mode(mode, "command")
+            self.pilot.set_mode(mode, "command")
             return ACCEPTED
         if mode == "AUTO.TAKEOFF":
             return self._cmd_takeoff((math.nan,) * 7, now_s)
-        if mode in (self.ap.land_mode, self.ap.rtl_mode) and self.landed == LandedState.ON_GROUND:
-            self._set_mode(mode, "command")
+        if (
+            mode in (self.ap.land_mode, self.ap.rtl_mode)
+            and self.status.landed == LandedState.ON_GROUND
+        ):
+            self.pilot.set_mode(mode, "command")
             return ACCEPTED
-        self._set_mode(mode, "command")
+        self.pilot.set_mode(mode, "command")
         return ACCEPTED
 
     def _ardupilot_request_mode(self, mode: str, now_s: float) -> int:
         needs_position = mode in ("GUIDED", "LOITER", "RTL", "AUTO", "POSHOLD", "BRAKE", "CIRCLE")
-        if needs_position and not self.ekf_ready(now_s):
+        if needs_position and not self.status.ekf_ready(now_s):
             self._say(SEV_WARNING, f"Mode change to {mode} failed: requires position")
             return FAILED
-        if mode == "RTL" and (not self.armed or self.landed == LandedState.ON_GROUND):
+        if mode == "RTL" and (not self.status.armed or self.status.landed == LandedState.ON_GROUND):
             return FAILED
-        self._set_mode(mode, "command")
+        self.pilot.set_mode(mode, "command")
         return ACCEPTED
 
     def _cmd_takeoff(self, p: tuple[float, ...], now_s: float) -> int:
         if self.p.name == "px4":
-            if not self.armed:
+            if not self.status.armed:
                 self._say(SEV_CRITICAL, "Takeoff denied: disarmed")
                 return TEMPORARILY_REJECTED
             alt_m = self.params["MIS_TAKEOFF_ALT"]
-            if math.isfinite(p[6]) and p[6] > self.cfg.home_alt_m:
-                alt_m = p[6] - self.cfg.home_alt_m  # PX4 takes AMSL in param7
-            if self.landed != LandedState.ON_GROUND:
+            if math.isfinite(p[6]) and p[6] > self.home_alt_m:
+                alt_m = p[6] - self.home_alt_m  # PX4 takes AMSL in param7
+            if self.status.landed != LandedState.ON_GROUND:
                 return ACCEPTED
-            self._set_mode("AUTO.TAKEOFF", "command")
-            self._start_takeoff(alt_m)
+            self.pilot.set_mode("AUTO.TAKEOFF", "command")
+            self.pilot.start_takeoff(alt_m)
             return ACCEPTED
         # ArduPilot Copter
         alt_m = p[6]
-        if not self.armed or self.mode != "GUIDED" or not self.ekf_ready(now_s):
+        if (
+            not self.status.armed
+            or self.status.mode != "GUIDED"
+            or not self.status.ekf_ready(now_s)
+        ):
             self._say(SEV_WARNING, "Takeoff failed: need GUIDED, armed and EKF ready")
             return FAILED
         if not math.isfinite(alt_m) or alt_m <= 0.0:
             return FAILED
-        if self.landed != LandedState.ON_GROUND:
+        if self.status.landed != LandedState.ON_GROUND:
             return FAILED
-        self._start_takeoff(alt_m)
+        self.pilot.start_takeoff(alt_m)
         return ACCEPTED
-
-    def _start_takeoff(self, alt_m: float) -> None:
-        self._set_hold_here()
-        self._takeoff_down_m = -alt_m
-        self.landed = LandedState.TAKEOFF
-        self.setpoint = None
-        self.state.on_ground = False
-        self._took_off = True
 
     def _on_set_mode_msg(self, msg: Msg, now_s: float) -> None:
         if not self._for_us(msg.target_system):

@@ -26,7 +26,7 @@ from mock_autopilot.dynamics import preset
 from mock_autopilot.geodesy import geodetic_to_ned
 from mock_autopilot.personality import PERSONALITIES
 from mock_autopilot.rangesensor import RangeModel, RangeSensorConfig, SimTarget
-from mock_autopilot.vehicle import VehicleConfig
+from mock_autopilot.state import VehicleConfig
 
 __all__ = ["MockConfig"]
 

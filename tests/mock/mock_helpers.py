@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 from bridge.mavlink.codec import MavlinkCodec
-from mock_autopilot import telemetry
 
 MOCK = [sys.executable, "-m", "mock_autopilot.cli"]
 
@@ -199,7 +198,7 @@ class CoreSim:
         return msgs
 
     def heartbeat_mode(self) -> str | None:
-        hb = telemetry.build(self.vehicle, "HEARTBEAT", self.t, None)
+        hb = self.vehicle.telemetry.build("HEARTBEAT", self.t, None)
         return self.vehicle.ap.heartbeat_mode(hb)
 
     def texts(self) -> list[str]:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import pytest
 from mock_helpers import CoreSim
 
-from mock_autopilot import telemetry
 from mock_autopilot.vehicle import LandedState
 
 ACCEPTED, DENIED, FAILED = 0, 2, 4
@@ -24,12 +23,12 @@ def ready_guided_airborne(sim: CoreSim, alt_m: float = 10.0) -> None:
 
 def test_modes_are_plain_numbers() -> None:
     sim = CoreSim("ardupilot")
-    hb = telemetry.build(sim.vehicle, "HEARTBEAT", 0.0, None)
+    hb = sim.vehicle.telemetry.build("HEARTBEAT", 0.0, None)
     assert (hb.autopilot, hb.type, hb.custom_mode) == (3, 2, 0)  # STABILIZE at boot
     sim.run(6.0)
     for mode, number in [("GUIDED", 4), ("LOITER", 5), ("LAND", 9)]:
         assert sim.command(176, 1, number).result == ACCEPTED
-        assert telemetry.build(sim.vehicle, "HEARTBEAT", sim.t, None).custom_mode == number
+        assert sim.vehicle.telemetry.build("HEARTBEAT", sim.t, None).custom_mode == number
         assert sim.vehicle.mode == mode
     assert sim.command(176, 1, 6).result == FAILED  # RTL refused while landed
     assert sim.command(176, 1, 77).result == DENIED

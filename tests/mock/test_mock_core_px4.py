@@ -9,7 +9,6 @@ import pytest
 from mock_helpers import CoreSim
 
 from bridge.mavlink.autopilots import AUTOPILOTS
-from mock_autopilot import telemetry
 from mock_autopilot.vehicle import LandedState
 
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED = 0, 1, 2, 3
@@ -34,7 +33,7 @@ def in_offboard(sim: CoreSim, v: tuple[float, float, float] = (0.0, 0.0, 0.0)) -
 
 def test_heartbeat_mode_numbers_follow_px4_encoding() -> None:
     sim = CoreSim()
-    hb = telemetry.build(sim.vehicle, "HEARTBEAT", 0.0, None)
+    hb = sim.vehicle.telemetry.build("HEARTBEAT", 0.0, None)
     assert (hb.autopilot, hb.type, hb.custom_mode) == (12, 2, 196608)
     assert hb.base_mode & 1 and not hb.base_mode & 128
     expected = {
@@ -45,7 +44,7 @@ def test_heartbeat_mode_numbers_follow_px4_encoding() -> None:
     }
     for mode, word in expected.items():
         assert sim.set_mode(mode) == ACCEPTED
-        assert telemetry.build(sim.vehicle, "HEARTBEAT", sim.t, None).custom_mode == word
+        assert sim.vehicle.telemetry.build("HEARTBEAT", sim.t, None).custom_mode == word
     airborne(sim)
     assert any(m.get_type() == "HEARTBEAT" and m.custom_mode == 33816576 for _, m in sim.out), (
         "AUTO.TAKEOFF not shown while taking off"
