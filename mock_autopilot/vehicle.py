@@ -133,15 +133,15 @@ class Vehicle:
     def step(self, now_s: float) -> list[Msg]:
         """Advance to ``now_s``: physics, timers, failsafes; return due telemetry."""
         self._advance(now_s)
-        send = self._outbox.send
+        out = self._outbox.drain()  # what the physics steps said, then the telemetry
         noise: tuple[float, float, float] | None = None
         for name in self.streams.due(now_s):
             if name in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT") and noise is None:
                 noise = telemetry.position_noise(self.cfg, self.status.time_boot_ms)
             built = self.telemetry.build(name, now_s, noise)
             if built is not None:
-                send(built)
-        return self._outbox.drain()
+                out.append(built)
+        return out
 
     def next_deadline(self) -> float:
         """Simulated time of the next due stream or range (the shell sleeps until then)."""
