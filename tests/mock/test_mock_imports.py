@@ -33,9 +33,9 @@ def import_graph(package_dir: Path) -> dict[str, set[str]]:
                     names = [node.module]
             for name in names:
                 parts = name.split(".")
-                if parts[0] == PACKAGE and len(parts) > 1 and parts[1] in modules:
-                    if parts[1] != mod:
-                        graph[mod].add(parts[1])
+                inside = parts[0] == PACKAGE and len(parts) > 1 and parts[1] in modules
+                if inside and parts[1] != mod:
+                    graph[mod].add(parts[1])
     return graph
 
 
