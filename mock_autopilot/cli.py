@@ -11,7 +11,7 @@ from typing import Any
 
 from bridge.errors import BridgeError, ConfigError
 from bridge.mavlink.signing import parse_signing_key
-from mock_autopilot.config import MAX_VEHICLES, MockConfig
+from mock_autopilot.config import MAX_VEHICLES, MockConfig, local_port_offset
 from mock_autopilot.dynamics import PRESETS
 from mock_autopilot.errors import PortInUseError
 from mock_autopilot.server import MockServer, run
@@ -75,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Simulate N multirotors that speak MAVLink 2 over UDP like PX4 SITL or "
             "ArduPilot Copter SITL. Instance i has system id SYSID_BASE+i, sends to "
-            "127.0.0.1:(BASE_PORT+i) from local port BASE_PORT+40+i, and answers "
+            "127.0.0.1:(BASE_PORT+i) from local port BASE_PORT+40+i (BASE_PORT+250+i "
+            "above 40 vehicles), and answers "
             "whoever talks to it there. All times (time_boot_ms, timeouts, telemetry "
             "rates) are simulated time, which runs SPEED times faster than the wall clock."
         ),
@@ -275,7 +276,7 @@ def config_from_args(args: argparse.Namespace) -> MockConfig:
     if gcs_port is None:
         gcs_port = DEFAULT_GCS_PORT
         vehicle_ports = set(range(args.base_port, args.base_port + args.vehicles))
-        vehicle_ports |= {p + 40 for p in vehicle_ports}
+        vehicle_ports |= {p + local_port_offset(args.vehicles) for p in vehicle_ports}
         if gcs_port in vehicle_ports:
             log.warning(
                 "GCS stream off: port %d is a vehicle port with %d vehicles from %d "
@@ -379,7 +380,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg.sysid_base,
             cfg.target_host,
             cfg.base_port,
-            cfg.base_port + 40,
+            cfg.local_port(0),
             cfg.speed,
         )
         if cfg.target_lat_lon_deg is not None:

@@ -2,7 +2,11 @@
 
 Ports (contract, PX4 SITL's convention without its cap): instance ``i`` has system id
 ``sysid_base + i``, sends to ``target_host:(base_port + i)`` from local port
-``base_port + 40 + i`` and optionally streams to ``target_host:gcs_port``.
+``base_port + local_port_offset(N) + i`` and optionally streams to
+``target_host:gcs_port``. The offset is PX4's 40 (14580 + i to 14540 + i) for up to 40
+vehicles and ``MAX_VEHICLES`` (250) above that, so no vehicle's local port is another's
+offboard port. System ids 1..250 leave 251 to 255 to ground stations (255) and other
+tools.
 
 Homes: instance 0 at ``home``; the others at ``spacing_m`` apart, on a line towards
 ``line_bearing_deg`` (default 90 = east) or on a square grid (rows north, columns east),
@@ -30,7 +34,16 @@ from mock_autopilot.state import VehicleConfig
 
 __all__ = ["MockConfig"]
 
-MAX_VEHICLES = 40  # base_port + i must stay below base_port + 40 (the send-from ports)
+MAX_VEHICLES = 250
+#: PX4 SITL's distance from an instance's offboard port to the port it sends from.
+PX4_LOCAL_OFFSET = 40
+
+
+def local_port_offset(vehicles: int) -> int:
+    """From instance i's offboard port to its local (send-from) port, for N vehicles."""
+    return PX4_LOCAL_OFFSET if vehicles <= PX4_LOCAL_OFFSET else MAX_VEHICLES
+
+
 #: Fastest range sensor (simulated Hz), as for the telemetry streams.
 MAX_RANGE_HZ = 1000.0
 
@@ -84,12 +97,15 @@ class MockConfig:
             raise ConfigError(
                 "personality", self.personality, "unknown", f"use one of {sorted(PERSONALITIES)}"
             )
-        if not 1 <= self.base_port <= 65535 - 40 - self.vehicles:
-            raise ConfigError("base_port", self.base_port, "ports base..base+40+N must fit")
+        offset = local_port_offset(self.vehicles)
+        if not 1 <= self.base_port <= 65535 - offset - self.vehicles:
+            raise ConfigError(
+                "base_port", self.base_port, f"ports base..base+{offset}+N must fit below 65536"
+            )
         if not 0 <= self.gcs_port <= 65535:
             raise ConfigError("gcs_port", self.gcs_port, "must be 0 (off) or a UDP port")
         used = set(range(self.base_port, self.base_port + self.vehicles))
-        used |= set(range(self.base_port + 40, self.base_port + 40 + self.vehicles))
+        used |= {self.local_port(i) for i in range(self.vehicles)}
         if self.gcs_port in used:
             raise ConfigError(
                 "gcs_port", self.gcs_port, "collides with a vehicle port", "pick another"
@@ -194,7 +210,7 @@ class MockConfig:
         return self.base_port + instance
 
     def local_port(self, instance: int) -> int:
-        return self.base_port + 40 + instance
+        return self.base_port + local_port_offset(self.vehicles) + instance
 
     def home_offset_ne_m(self, instance: int) -> tuple[float, float]:
         """North/east offset (m) of instance ``instance``'s home from instance 0's."""

@@ -1,11 +1,12 @@
 """The asyncio UDP shell around the pure :class:`~mock_autopilot.vehicle.Vehicle` cores.
 
 One process serves all N vehicles: one event loop, one UDP socket per vehicle (bound to
-``base_port + 40 + i``), one scheduler that wakes at the earliest telemetry deadline of
-any vehicle. Each socket is drained whenever it is readable (up to MAX_DRAIN datagrams
-per wake-up), not read one datagram per loop iteration as asyncio's datagram transport
-does: when the machine is short of CPU that transport let setpoints queue in the kernel
-for seconds of simulated time, and the vehicles flew on stale commands (docs/sitl.md).
+``base_port + 40 + i``, or ``+ 250 + i`` above 40 vehicles), one scheduler that wakes at
+the earliest telemetry deadline of any vehicle. Each socket is drained whenever it is
+readable (up to MAX_DRAIN datagrams per wake-up), not read one datagram per loop
+iteration as asyncio's datagram transport does: when the machine is short of CPU that
+transport let setpoints queue in the kernel for seconds of simulated time, and the
+vehicles flew on stale commands (docs/sitl.md).
 A single loop keeps every vehicle on the same simulation clock and costs one process
 instead of N, which is what lets 32 vehicles at 50 Hz keep real time on two shared cores
 (docs/mock_autopilot.md has the figures).

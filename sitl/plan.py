@@ -28,8 +28,8 @@ PEER_PORT_OFFSET = 1000
 @dataclass(frozen=True)
 class Ports:
     """Every port one flight uses. ``base`` is instance 0's offboard port (the mock sends
-    to base+i from base+40+i), ``gcs`` the harness's listening port, ``peer_base`` the
-    first bridge's peer port."""
+    to base+i from base+40+i, base+250+i above 40 vehicles), ``gcs`` the harness's
+    listening port, ``peer_base`` the first bridge's peer port."""
 
     base: int
     gcs: int

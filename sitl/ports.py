@@ -4,7 +4,7 @@ Two flights on one machine (two test workers, two users) must never collide, so 
 port a flight uses, and every instance number a real SITL derives its own resources
 from, is checked free before the flight is planned:
 
-- the mock: offboard ports base+i, its local ports base+40+i;
+- the mock: offboard ports base+i, its local ports base+40+i (base+250+i above 40);
 - PX4: per vehicle a triple (base+3i: the bridge's port, +1: PX4's onboard-link port,
   +2: PX4's GCS-link port), and an instance number whose lock file ``/tmp/px4_lock-I``
   no running PX4 holds (PX4 refuses to start a second server on one instance; checked
@@ -23,6 +23,7 @@ import socket
 from collections.abc import Callable
 
 from bridge.errors import BridgeError
+from mock_autopilot.config import local_port_offset
 from sitl.firmware import ardupilot_ports
 from sitl.plan import PEER_PORT_OFFSET, Ports
 
@@ -43,7 +44,8 @@ def port_free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
 
 
 def mock_ports(base: int, n: int) -> list[int]:
-    return [*range(base, base + n), *range(base + 40, base + 40 + n)]
+    offset = local_port_offset(n)
+    return [*range(base, base + n), *range(base + offset, base + offset + n)]
 
 
 def px4_ports(base: int, n: int) -> list[int]:

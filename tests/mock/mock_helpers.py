@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.mavlink.codec import MavlinkCodec
+from mock_autopilot.config import local_port_offset
 
 MOCK = [sys.executable, "-m", "mock_autopilot.cli"]
 
@@ -29,12 +30,15 @@ def _port_free(port: int) -> bool:
 
 
 def free_base_port(vehicles: int = 1, extra: int = 0) -> int:
-    """A base port P with P..P+vehicles-1, P+40..P+40+vehicles-1 and ``extra`` more free."""
+    """A base port P with the mock's ports for ``vehicles`` (P+i and its local ports) and
+    ``extra`` more above them, from P+80 (P+500 above 40 vehicles), free."""
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    offset = local_port_offset(vehicles)
+    above = 80 if offset == 40 else 2 * offset
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - 100)
-        ports = [base + i for i in range(vehicles)] + [base + 40 + i for i in range(vehicles)]
-        ports += [base + 80 + i for i in range(extra)]
+        base = rng.randrange(20000, 60000 - 600)
+        ports = [base + i for i in range(vehicles)] + [base + offset + i for i in range(vehicles)]
+        ports += [base + above + i for i in range(extra)]
         if all(_port_free(p) for p in ports):
             return base
     raise RuntimeError("no free UDP port range found")

@@ -287,6 +287,8 @@ def test_homes_on_a_line_are_spacing_apart() -> None:
     ("field", "kwargs"),
     [
         ("vehicles", {"vehicles": 0}),
+        ("vehicles", {"vehicles": 251}),
+        ("base_port", {"vehicles": 41, "base_port": 65535 - 250 - 40}),
         ("personality", {"personality": "inav"}),
         ("speed", {"speed": 0.0}),
         ("gcs_port", {"gcs_port": 14540}),
@@ -300,6 +302,20 @@ def test_config_errors_name_the_field(field: str, kwargs: dict[str, object]) -> 
     with pytest.raises(ConfigError) as err:
         MockConfig(**kwargs)  # type: ignore[arg-type]
     assert err.value.field == field
+
+
+def test_port_scheme_keeps_px4s_offset_to_40_and_never_overlaps_up_to_250() -> None:
+    small = MockConfig(vehicles=40, base_port=20000)
+    assert [small.local_port(i) for i in (0, 39)] == [20040, 20079]  # PX4 SITL's 14580 + i
+    for n in (41, 64, 250):
+        cfg = MockConfig(vehicles=n, base_port=20000, gcs_port=0)
+        offboard = {cfg.offboard_port(i) for i in range(n)}
+        local = {cfg.local_port(i) for i in range(n)}
+        assert len(offboard) == len(local) == n and not offboard & local
+        assert max(local) == 20000 + 250 + n - 1
+    # The default GCS port 14550 lies among the vehicle ports above 10 vehicles.
+    with pytest.raises(ConfigError, match="collides"):
+        MockConfig(vehicles=64, gcs_port=14550)
 
 
 def test_fast_geodesy_matches_pymap3d_below_wire_resolution() -> None:

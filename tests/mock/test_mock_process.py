@@ -277,6 +277,21 @@ def test_ardupilot_ekf_wait_guided_takeoff_and_guid_timeout(
     assert hb_mode(hb, APM) == "GUIDED"
 
 
+def test_64_vehicles_answer_from_the_ports_above_the_px4_range(
+    mock_process: Any, client_factory: Any
+) -> None:
+    """Above 40 vehicles the local ports move to base+250+i (mock_autopilot/config.py):
+    the first, a middle and the last vehicle each stream from there under their own id."""
+    n = 64
+    base = free_base_port(n)
+    mp = mock_process("--vehicles", str(n), "--base-port", str(base), "--gcs-port", "0")
+    for i in (0, 40, 63):
+        c = client_factory(base + i)
+        pos = c.wait_for("GLOBAL_POSITION_INT", timeout_s=15)
+        assert pos.get_srcSystem() == i + 1 and c.peer == ("127.0.0.1", base + 250 + i)
+    assert mp.proc.poll() is None
+
+
 def test_many_vehicles_ports_ids_homes_and_gcs_stream(
     mock_process: Any, client_factory: Any
 ) -> None:
