@@ -56,7 +56,15 @@ from sitl.fly_impair import (
     plan_links,
 )
 from sitl.gcs import GcsProtocol, tcp_feed
-from sitl.plan import FlightPlan, Ports, Signing, autopilot_connects, peer_listens, plan_flight
+from sitl.plan import (
+    FlightPlan,
+    Ports,
+    Signing,
+    autopilot_connects,
+    peer_listens,
+    peers_broadcast_by_default,
+    plan_flight,
+)
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 from sitl.scenario import SIMULATORS, Scenario, load_scenario
 from sitl.supervisor import Supervisor, describe_exit, stderr_echo
@@ -561,6 +569,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             range_ports=range_ports, signing=signing,
             connects=links.connects if links is not None else None,
             bridge_args=links.peer_args if links is not None else (),
+            peer_broadcast=peers_broadcast_by_default(scenario, imp.peers is not None),
         )  # fmt: skip
         plan.scenario_path.write_text(plan.scenario_toml)
         # The bridges' own reader validates the mission tables: fail here, with the key

@@ -134,6 +134,19 @@ def peer_listens(n: int, ports: Ports) -> list[str]:
     return [f"127.0.0.1:{ports.peer_base + i}" for i in range(n)]
 
 
+def broadcast_peer_port(n: int, ports: Ports) -> int:
+    """The one port every bridge binds (SO_REUSEPORT) when peers broadcast."""
+    return ports.peer_base + n
+
+
+def peers_broadcast_by_default(scenario: Scenario, impaired_peers: bool) -> bool:
+    """Whether the harness makes the peer network broadcast: unless the scenario chose
+    its peer transport itself, or the peers are impaired (a proxy sits in front of each
+    bridge's unicast socket)."""
+    chosen = {"unicast", "broadcast_port", "broadcast_addr"} & set(scenario.peers)
+    return not chosen and not impaired_peers
+
+
 def bridge_scenario(
     scenario: Scenario,
     ports: Ports,
@@ -141,22 +154,25 @@ def bridge_scenario(
     connects: Sequence[str] | None = None,
     range_ports: Sequence[int] = (),
     signing: Signing | None = None,
+    peer_broadcast: bool = False,
 ) -> dict[str, Any]:
     """The resolved scenario the bridges read: the mission tables plus [[vehicles]]
     (and [security] with the key file when ``signing``).
 
-    ``connects``: each bridge's autopilot URL (default: the mock's ports)."""
+    ``connects``: each bridge's autopilot URL (default: the mock's ports).
+    ``peer_broadcast``: peers send one broadcast datagram per report to
+    ``127.255.255.255:broadcast_peer_port(...)`` instead of one unicast datagram to each
+    of the N - 1 others' listen ports (docs/sitl.md, "Peer network")."""
     if connects is None:
         connects = autopilot_connects(scenario, ports)
     listens = peer_listens(scenario.n, ports)
-    vehicles = [
-        {
-            "connect": connects[i],
-            "peer_listen": listens[i],
-            "log": str(run_dir / f"vehicle-{i}.mcap"),
-        }
+    vehicles: list[dict[str, Any]] = [
+        {"connect": connects[i], "log": str(run_dir / f"vehicle-{i}.mcap")}
         for i in range(scenario.n)
     ]
+    if not peer_broadcast:
+        for v, listen in zip(vehicles, listens, strict=True):
+            v["peer_listen"] = listen
     for v, port in zip(vehicles, range_ports, strict=False):
         v["range_source"] = f"udpin:127.0.0.1:{port}"
     doc: dict[str, Any] = {"name": scenario.name, "mission": dict(scenario.mission)}
@@ -164,6 +180,13 @@ def bridge_scenario(
         table = getattr(scenario, key)
         if table:
             doc[key] = dict(table)
+    if peer_broadcast:
+        doc["peers"] = {
+            **doc.get("peers", {}),
+            "unicast": False,
+            "broadcast_port": broadcast_peer_port(scenario.n, ports),
+            "broadcast_addr": "127.255.255.255",
+        }
     if signing is not None:
         doc["security"] = {"signing_key_file": str(signing.key_file)}
     doc["vehicles"] = vehicles
@@ -181,6 +204,7 @@ def plan_flight(
     signing: Signing | None = None,
     connects: Sequence[str] | None = None,
     bridge_args: Sequence[Sequence[str]] = (),
+    peer_broadcast: bool = False,
 ) -> FlightPlan:
     """Process specs for the autopilots and one nf-bridge per vehicle.
 
@@ -192,7 +216,8 @@ def plan_flight(
     bridge signs with that key, and so does the mock (real ArduPilot gets it from its
     bridge, SETUP_SIGNING; PX4 v1.16 has no signing). ``connects`` replaces the bridges'
     autopilot URLs and ``bridge_args[i]`` is appended to bridge i's command
-    (``sitl.fly_impair`` puts proxies in between that way).
+    (``sitl.fly_impair`` puts proxies in between that way). ``peer_broadcast``: see
+    ``bridge_scenario``.
     """
     sim = scenario.sim
     mock_wd, bridge_wd = ((), ()) if strict_timeouts else watchdog_args(sim.personality, sim.speed)
@@ -221,7 +246,7 @@ def plan_flight(
     if connects is None:
         connects = autopilot_connects(scenario, ports, firmware)
     scenario_path = run_dir / "scenario.toml"
-    doc = bridge_scenario(scenario, ports, run_dir, connects, range_ports, signing)
+    doc = bridge_scenario(scenario, ports, run_dir, connects, range_ports, signing, peer_broadcast)
     bridges = tuple(
         ProcessSpec(
             name=f"bridge{i}",

@@ -68,7 +68,8 @@ def find_ports(
     for _ in range(200):
         base = rng.randrange(20000, 60000 - PEER_PORT_OFFSET - 3 * n, 100)
         wanted = autopilot_ports(base, n)
-        wanted += list(range(base + PEER_PORT_OFFSET, base + PEER_PORT_OFFSET + n))
+        # n unicast peer ports and the broadcast one above them (sitl.plan)
+        wanted += list(range(base + PEER_PORT_OFFSET, base + PEER_PORT_OFFSET + n + 1))
         if all(port_free(p) for p in wanted):
             return Ports(base=base, gcs=gcs_port, peer_base=base + PEER_PORT_OFFSET)
     raise BridgeError("no free block of UDP ports found on 127.0.0.1")

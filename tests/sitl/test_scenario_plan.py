@@ -13,7 +13,7 @@ from bridge.errors import ConfigError
 from bridge.frames import MissionFrame
 from bridge.teamview import FlightTracker
 from sitl.fly import make_signing_key
-from sitl.plan import Ports, plan_flight
+from sitl.plan import Ports, peers_broadcast_by_default, plan_flight
 from sitl.scenario import load_scenario, parse_scenario
 
 SCENARIOS = sorted(Path(__file__).parents[2].joinpath("sitl", "scenarios").glob("*.toml"))
@@ -74,6 +74,23 @@ def test_plan_wires_ports_and_every_bridge_reads_its_own_vehicle(tmp_path: Path)
         assert cfg.mission.radius_m == 50.0
         assert cfg.log_path == tmp_path / f"vehicle-{i}.mcap"
     assert "nf-bridge" in plan.bridges[0].shell()
+
+
+def test_broadcast_peers_share_one_port_and_listen_on_no_other(tmp_path: Path) -> None:
+    s = load_scenario(None).with_overrides(vehicles=4)
+    ports = Ports(base=30000, gcs=31000, peer_base=31500)
+    plan = plan_flight(s, ports, tmp_path, start_unix_ns=1, peer_broadcast=True)
+    plan.scenario_path.write_text(plan.scenario_toml)
+    for i in range(4):
+        cfg = config_from_scenario(plan.scenario_path, i)
+        assert cfg.peers == () and cfg.peer_listen is None
+        assert cfg.peer_broadcast_port == 31504 and cfg.peer_broadcast_addr == "127.255.255.255"
+    # The harness's default, unless the scenario chose a transport or the peers are
+    # impaired (the impairment proxies sit in front of unicast sockets).
+    assert peers_broadcast_by_default(s, impaired_peers=False)
+    assert not peers_broadcast_by_default(s, impaired_peers=True)
+    chosen = parse_scenario("[peers]\nunicast = true\n")
+    assert not peers_broadcast_by_default(chosen, impaired_peers=False)
 
 
 def test_tracker_holds_the_criteria_for_the_settle_time() -> None:
