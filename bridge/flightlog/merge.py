@@ -4,6 +4,13 @@ Each bridge logs its own vehicle (``nf-bridge --log``); the harness merges the f
 the flight ends. Inputs are read with the tolerant reader, so a bridge that was killed
 still contributes everything up to its last chunk.
 
+:func:`merge` streams: a first pass over each input (:meth:`LogReader.scan`) reads its
+channels, metadata and whether it was cut short, which go into the output before any
+message; then a k-way merge (``heapq.merge``) of every input's messages in log-time order
+(:meth:`LogReader.time_ordered`) writes them. Memory is the chunks being read and the one
+being written, not the flight. :func:`merge_logs` merges logs already in memory and
+writes the same bytes.
+
 Rules:
 
 * Messages of all inputs are written in log-time order; equal times keep input order,
@@ -20,27 +27,59 @@ Rules:
 
 from __future__ import annotations
 
+import heapq
 import json
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from mcap.writer import CompressionType, Writer
 
 from bridge.flightlog.errors import LogFormatError, TopicTypeError
+from bridge.flightlog.message import ChannelInfo, LogMessage
 from bridge.flightlog.metadata import LOG_FORMAT, MISSION, REQUIRED_MISSION_KEYS, encode_mission
-from bridge.flightlog.reader import FlightLog, LogMessage, read_log
+from bridge.flightlog.reader import FlightLog
+from bridge.flightlog.stream import LogReader
 
 log = logging.getLogger(__name__)
 
 _CHUNK_NS = 1_000_000_000
 
 
+class _Input(Protocol):
+    """What merging needs of an input besides its messages (a FlightLog or a LogInfo)."""
+
+    @property
+    def channels(self) -> Mapping[str, ChannelInfo]: ...
+    @property
+    def metadata(self) -> Sequence[tuple[str, dict[str, str]]]: ...
+    @property
+    def truncated(self) -> bool: ...
+    @property
+    def mission(self) -> dict[str, Any]: ...
+
+
 def merge_logs(logs: Sequence[FlightLog], names: Sequence[str], out: Path) -> dict[str, int]:
-    """Write ``logs`` merged into ``out``; returns message counts per topic."""
-    if not logs:
+    """Write ``logs`` (in memory) merged into ``out``; returns message counts per topic."""
+    tagged: list[tuple[int, int, LogMessage]] = []
+    for i, lg in enumerate(logs):
+        tagged.extend((m.log_time_ns, i, m) for m in lg.messages)
+    tagged.sort(key=lambda x: (x[0], x[1]))
+    return _write_merged(logs, names, (m for _, _, m in tagged), out)
+
+
+def _log_time(m: LogMessage) -> int:
+    return m.log_time_ns
+
+
+def _write_merged(
+    inputs: Sequence[_Input], names: Sequence[str], messages: Iterable[LogMessage], out: Path
+) -> dict[str, int]:
+    """Write the metadata and channels of ``inputs``, then ``messages`` (merged, in log-time
+    order), to a temporary file renamed to ``out``; returns message counts per topic."""
+    if not inputs:
         raise LogFormatError("merge needs at least one input")
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     counts: dict[str, int] = {}
@@ -48,14 +87,11 @@ def merge_logs(logs: Sequence[FlightLog], names: Sequence[str], out: Path) -> di
         with open(tmp, "wb") as fh:
             writer = Writer(fh, chunk_size=1 << 20, compression=CompressionType.ZSTD)
             writer.start(profile="", library=f"{LOG_FORMAT} merge (mcap-python)")
-            _write_metadata(writer, logs, names)
-            channels = _register(writer, logs, names)
-            tagged: list[tuple[int, int, LogMessage]] = []
-            for i, lg in enumerate(logs):
-                tagged.extend((m.log_time_ns, i, m) for m in lg.messages)
-            tagged.sort(key=lambda x: (x[0], x[1]))
+            _write_metadata(writer, inputs, names)
+            channels = _register(writer, inputs, names)
             chunk_start: int | None = None
-            for t_ns, _, m in tagged:
+            for m in messages:
+                t_ns = m.log_time_ns
                 writer.add_message(channels[m.topic], log_time=t_ns, data=m.raw, publish_time=t_ns)
                 counts[m.topic] = counts.get(m.topic, 0) + 1
                 if chunk_start is None:
@@ -71,7 +107,7 @@ def merge_logs(logs: Sequence[FlightLog], names: Sequence[str], out: Path) -> di
     return counts
 
 
-def _register(writer: Writer, logs: Sequence[FlightLog], names: Sequence[str]) -> dict[str, int]:
+def _register(writer: Writer, logs: Sequence[_Input], names: Sequence[str]) -> dict[str, int]:
     schema_ids: dict[tuple[str, str, bytes], int] = {}
     channel_ids: dict[str, int] = {}
     channel_schema: dict[str, tuple[str, str]] = {}
@@ -117,7 +153,7 @@ def merged_mission(
     return agreed, differing
 
 
-def _write_metadata(writer: Writer, logs: Sequence[FlightLog], names: Sequence[str]) -> None:
+def _write_metadata(writer: Writer, logs: Sequence[_Input], names: Sequence[str]) -> None:
     seen: list[tuple[str, dict[str, str]]] = []
     missions = [lg.mission for lg in logs if any(n == MISSION for n, _ in lg.metadata)]
     differing: dict[str, list[Any]] = {}
@@ -146,5 +182,8 @@ def _write_metadata(writer: Writer, logs: Sequence[FlightLog], names: Sequence[s
 def merge(inputs: Sequence[str | Path], output: str | Path) -> dict[str, int]:
     """Merge the MCAP files ``inputs`` into ``output`` (see module docstring)."""
     paths = [Path(p) for p in inputs]
-    logs = [read_log(p) for p in paths]
-    return merge_logs(logs, [str(p) for p in paths], Path(output))
+    readers = [LogReader(p) for p in paths]
+    infos = [r.scan() for r in readers]
+    # heapq.merge is stable: equal times come in input order, then each input's order.
+    merged = heapq.merge(*(r.time_ordered() for r in readers), key=_log_time)
+    return _write_merged(infos, [str(p) for p in paths], merged, Path(output))
