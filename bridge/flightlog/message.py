@@ -8,6 +8,8 @@ from typing import Any
 
 from bridge.flightlog.errors import LogFormatError
 
+_DECODE = json.JSONDecoder().decode
+
 
 @dataclass(frozen=True, slots=True)
 class LogMessage:
@@ -28,8 +30,14 @@ class LogMessage:
         """The decoded JSON object."""
         if self.encoding != "json":
             raise LogFormatError(f"{self.topic}: message encoding {self.encoding!r} is not json")
+        raw = self.raw
         try:
-            value = json.loads(self.raw)
+            # What json.loads does with bytes, without its encoding detection when the
+            # bytes start like UTF-8 JSON (our writer's): a fifth of the decode.
+            if raw[:1] == b"{" and raw[1:2] != b"\x00":
+                value = _DECODE(raw.decode("utf-8", "surrogatepass"))
+            else:
+                value = json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise LogFormatError(f"{self.topic}: message is not JSON: {exc}") from exc
         if not isinstance(value, dict):

@@ -24,7 +24,7 @@ from __future__ import annotations
 import io
 import struct
 from bisect import bisect_right
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -94,8 +94,10 @@ class _PassState:
     info: LogInfo
     name: str
     schemas: dict[int, Schema] = field(default_factory=dict)
-    # channel id -> (topic, schema name of the topic's first channel, message encoding)
-    channels: dict[int, tuple[str, str, str]] = field(default_factory=dict)
+    # channel id -> (topic, schema name of the topic's first channel, message encoding,
+    # whether its messages are wanted)
+    channels: dict[int, tuple[str, str, str, bool]] = field(default_factory=dict)
+    wanted: Callable[[str], bool] | None = None
 
     def add_schema(self, record: Schema) -> None:
         self.schemas[record.id] = record
@@ -113,13 +115,24 @@ class _PassState:
                 metadata=dict(record.metadata),
             ),
         )
-        self.channels[record.id] = (record.topic, info.schema_name, record.message_encoding)
+        keep = self.wanted is None or self.wanted(record.topic)
+        self.channels[record.id] = (record.topic, info.schema_name, record.message_encoding, keep)
 
-    def channel(self, channel_id: int) -> tuple[str, str, str]:
+    def channel(self, channel_id: int) -> tuple[str, str, str, bool]:
         ch = self.channels.get(channel_id)
         if ch is None:
             raise LogFormatError(f"{self.name}: message on unknown channel {channel_id}")
         return ch
+
+
+class _StreamReader(StreamReader):
+    """The library's reader, skipping message index records: a pass in file order has no
+    use for them, and parsing them field by field took a fifth of a merge."""
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode == Opcode.MESSAGE_INDEX:
+            return None  # the caller skips the record's unread bytes
+        return super()._read_record(opcode, length)
 
 
 def _chunk_payload(chunk: Chunk) -> bytes:
@@ -152,8 +165,8 @@ def _read_chunk(
                 raise LogFormatError("record overruns its chunk")
             if opcode == Opcode.MESSAGE:
                 channel_id, _, t, _ = _MESSAGE_HEAD.unpack_from(buf, body)
-                topic, schema_name, encoding = state.channel(channel_id)
-                if out is not None:
+                topic, schema_name, encoding, keep = state.channel(channel_id)
+                if out is not None and keep:
                     raw = buf[body + _MESSAGE_HEAD.size : end]
                     out.append(LogMessage(topic, schema_name, t, raw, encoding))
                 if first is None or t < first:
@@ -169,15 +182,18 @@ def _read_chunk(
     return first, None
 
 
-def _groups(stream: IO[bytes], name: str, info: LogInfo, build: bool) -> Iterator[list[LogMessage]]:
+def _groups(
+    stream: IO[bytes], name: str, info: LogInfo, build: bool, wanted: Callable[[str], bool] | None
+) -> Iterator[list[LogMessage]]:
     """One pass over ``stream``: fills ``info``; yields the messages of each chunk (or
     top-level message) that holds any, in file order (``build`` False: yields nothing,
-    ``info`` still gets every chunk's earliest log time). Tolerant as described in
+    ``info`` still gets every chunk's earliest log time; ``wanted``: only the messages of
+    the topics it accepts are built). Tolerant as described in
     :mod:`bridge.flightlog.reader`."""
-    state = _PassState(info, name)
+    state = _PassState(info, name, wanted=wanted)
     started = False
     try:
-        for record in StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30).records:
+        for record in _StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30).records:
             started = True
             if isinstance(record, Chunk):
                 out: list[LogMessage] | None = [] if build else None
@@ -193,10 +209,10 @@ def _groups(stream: IO[bytes], name: str, info: LogInfo, build: bool) -> Iterato
             elif isinstance(record, Channel):
                 state.add_channel(record)
             elif isinstance(record, Message):
-                topic, schema_name, encoding = state.channel(record.channel_id)
+                topic, schema_name, encoding, keep = state.channel(record.channel_id)
                 info.group_min_ns.append(record.log_time)
                 info.messages += 1
-                if build:
+                if build and keep:
                     yield [
                         LogMessage(
                             topic, schema_name, record.log_time, bytes(record.data), encoding
@@ -260,20 +276,24 @@ class LogReader:
             src.seek(self._origin)
         return src
 
-    def _pass(self, build: bool) -> Iterator[list[LogMessage]]:
+    def _pass(
+        self, build: bool, wanted: Callable[[str], bool] | None = None
+    ) -> Iterator[list[LogMessage]]:
         stream = self._open()
         self._passes += 1
         info = LogInfo()
         try:
-            yield from _groups(stream, self.name, info, build)
+            yield from _groups(stream, self.name, info, build, wanted)
         finally:
             if stream is not self.source:
                 stream.close()
         self.info = info
 
-    def messages(self) -> Iterator[LogMessage]:
-        """Every message in file order (one pass); ``info`` is complete at the end."""
-        for group in self._pass(build=True):
+    def messages(self, wanted: Callable[[str], bool] | None = None) -> Iterator[LogMessage]:
+        """Every message in file order (one pass); ``info`` is complete at the end (it
+        counts every message). ``wanted``: only the topics it accepts (the others are
+        skipped without a copy of their bytes)."""
+        for group in self._pass(build=True, wanted=wanted):
             yield from group
 
     def scan(self) -> LogInfo:
