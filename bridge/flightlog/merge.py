@@ -31,10 +31,14 @@ import heapq
 import json
 import logging
 import os
+import struct
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import IO, Any, Protocol
 
+from mcap._chunk_builder import ChunkBuilder
+from mcap.opcode import Opcode
+from mcap.records import Message, MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from bridge.flightlog.errors import LogFormatError, TopicTypeError
@@ -46,6 +50,40 @@ from bridge.flightlog.stream import LogReader
 log = logging.getLogger(__name__)
 
 _CHUNK_NS = 1_000_000_000
+
+
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, times
+_MESSAGE_FIELDS = 2 + 4 + 8 + 8
+
+
+class _ChunkBuilder(ChunkBuilder):
+    """The library's chunk builder, packing a message record in one call: the bytes of
+    ``Message.write`` (which makes seven calls and seeks back for the length) at about a
+    third of its cost; a long merge writes millions of messages."""
+
+    def add_message(self, message: Message) -> None:
+        t, cid, data = message.log_time, message.channel_id, message.data
+        self.message_start_time = t if self.num_messages == 0 else min(self.message_start_time, t)
+        self.message_end_time = max(self.message_end_time, t)
+        index = self.message_indices.get(cid)
+        if index is None:
+            index = self.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+        index.records.append((t, self.record_writer.count))
+        self.num_messages += 1
+        head = _MESSAGE_RECORD.pack(
+            Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), cid, message.sequence, t,
+            message.publish_time,
+        )  # fmt: skip
+        self.record_writer.write(head)
+        self.record_writer.write(data)
+
+
+def _writer(stream: IO[bytes]) -> Writer:
+    """The merge's writer: zstd chunks of up to 1 MiB, with :class:`_ChunkBuilder`."""
+    writer = Writer(stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+    if getattr(writer, "_Writer__chunk_builder", None) is not None:  # the library's own
+        writer._Writer__chunk_builder = _ChunkBuilder()  # type: ignore[attr-defined]
+    return writer
 
 
 class _Input(Protocol):
@@ -85,7 +123,7 @@ def _write_merged(
     counts: dict[str, int] = {}
     try:
         with open(tmp, "wb") as fh:
-            writer = Writer(fh, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+            writer = _writer(fh)
             writer.start(profile="", library=f"{LOG_FORMAT} merge (mcap-python)")
             _write_metadata(writer, inputs, names)
             channels = _register(writer, inputs, names)

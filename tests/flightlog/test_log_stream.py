@@ -4,7 +4,9 @@ message and byte for byte, on out-of-order and cut-short files."""
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from pathlib import Path
+from typing import IO
 
 import pytest
 from flightlog_helpers import circle_positions, static_flight
@@ -88,3 +90,31 @@ def test_stream_sources_and_errors(tmp_path: Path) -> None:
         list(LogReader(b"not a log at all").messages())
     with pytest.raises(LogFormatError, match="cannot open"):
         list(LogReader(tmp_path / "missing.mcap").messages())
+
+
+def test_the_merge_chunk_builder_writes_the_library_bytes() -> None:
+    """merge packs each message record in one call; the file is the library's, byte for
+    byte (chunks, message indexes, summary)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    from bridge.flightlog.merge import _writer
+
+    def write(make: Callable[[IO[bytes]], Writer]) -> bytes:
+        buf = io.BytesIO()
+        w = make(buf)
+        w.start(profile="", library="test")
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        chans = [w.register_channel(f"/t{i}", "json", sid) for i in range(3)]
+        for k in range(3000):  # several 1 MiB chunks, times going back across channels
+            data = b'{"k":%d,"pad":"%s"}' % (k, b"x" * (k % 700))
+            w.add_message(chans[k % 3], log_time=10**18 + k * 997 - (k % 3) * 5000,
+                          data=data, publish_time=k, sequence=k % 7)  # fmt: skip
+        w.finish()
+        return buf.getvalue()
+
+    library = write(lambda s: Writer(s, chunk_size=1 << 20, compression=CompressionType.ZSTD))
+    summary = make_reader(io.BytesIO(library)).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.chunk_count >= 2
+    assert write(_writer) == library
