@@ -21,7 +21,6 @@ estimation metrics of :mod:`bridge.flightlog.estimates`.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
@@ -31,9 +30,17 @@ from numpy.typing import NDArray
 
 from bridge.errors import ConfigError
 from bridge.flightlog.errors import LogFormatError
-from bridge.flightlog.estimates import TrackingAnalysis, analyze_tracking, truth_track
+from bridge.flightlog.estimates import (
+    TrackingAnalysis,
+    time_table,
+    tracking_from_series,
+    truth_from_series,
+)
+from bridge.flightlog.message import LogMessage
 from bridge.flightlog.metadata import REQUIRED_MISSION_KEYS
-from bridge.flightlog.reader import FlightLog, LogMessage, bad_message
+from bridge.flightlog.reader import FlightLog
+from bridge.flightlog.series import ALL_KINDS, LogSeries, collect, reads
+from bridge.flightlog.stream import LogInfo, LogReader, Source
 from bridge.guidance import MissionConfig
 from bridge.guidance.metrics import (
     metric_series,
@@ -45,33 +52,29 @@ from bridge.guidance.smoothness import criteria_series, smoothness
 
 Array = NDArray[np.float64]
 
-STATE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/state$")
-GUIDANCE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/guidance$")
-
-
-def _guidance_steps(messages: Iterable[LogMessage]) -> dict[int, tuple[int, int]]:
-    """Per vehicle, the log times (ns) of its first and last guidance records."""
-    span: dict[int, tuple[int, int]] = {}
-    for m in messages:
-        match = GUIDANCE_TOPIC_RE.match(m.topic)
-        if match is not None:
-            sysid = int(match.group(1))
-            lo, hi = span.get(sysid, (m.log_time_ns, m.log_time_ns))
-            span[sysid] = (min(lo, m.log_time_ns), max(hi, m.log_time_ns))
-    return span
+# What the metrics read (analyze_messages); analyze_file collects the latency's too.
+ANALYSIS_KINDS = ALL_KINDS - {"setpoint", "mavlink"}
 
 
 def guidance_start_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
     """When the last vehicle took its first guidance step (s since mission start): from
     then on the whole team flies the law. None if a log has no guidance records."""
-    span = _guidance_steps(messages)
+    return _guidance_start_s(collect(messages, {"guidance"}), start_unix_ns)
+
+
+def _guidance_start_s(series: LogSeries, start_unix_ns: int) -> float | None:
+    span = series.guidance_ns
     return (max(lo for lo, _ in span.values()) - start_unix_ns) / 1e9 if span else None
 
 
 def guidance_end_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
     """When the first vehicle took its last guidance step (s since mission start): the
     end of the time the whole team flew the law (then come the end actions)."""
-    span = _guidance_steps(messages)
+    return _guidance_end_s(collect(messages, {"guidance"}), start_unix_ns)
+
+
+def _guidance_end_s(series: LogSeries, start_unix_ns: int) -> float | None:
+    span = series.guidance_ns
     return (min(hi for _, hi in span.values()) - start_unix_ns) / 1e9 if span else None
 
 
@@ -88,28 +91,14 @@ class Track:
 
 def vehicle_tracks(messages: Iterable[LogMessage], start_unix_ns: int) -> dict[int, Track]:
     """Tracks of every ``/vehicle/<sysid>/state`` topic, keyed by sysid (sorted)."""
-    rows: dict[int, list[tuple[float, float, float, float, float, float, float]]] = {}
-    for m in messages:
-        match = STATE_TOPIC_RE.match(m.topic)
-        if match is None:
-            continue
-        d = m.data
-        try:
-            row = (
-                (m.log_time_ns - start_unix_ns) / 1e9,
-                float(d["north_m"]),
-                float(d["east_m"]),
-                float(d["down_m"]),
-                float(d.get("vn_m_s", 0.0)),
-                float(d.get("ve_m_s", 0.0)),
-                float(d.get("vd_m_s", 0.0)),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise bad_message(m, exc) from exc
-        rows.setdefault(int(match.group(1)), []).append(row)
+    return tracks_from_series(collect(messages, {"state"}), start_unix_ns)
+
+
+def tracks_from_series(series: LogSeries, start_unix_ns: int) -> dict[int, Track]:
+    """:func:`vehicle_tracks` of collected series."""
     out: dict[int, Track] = {}
-    for sysid in sorted(rows):
-        a = np.asarray(rows[sysid], dtype=np.float64)
+    for sysid in sorted(series.states):
+        a = time_table(series.states[sysid], start_unix_ns)
         a = a[np.argsort(a[:, 0], kind="stable")]
         out[sysid] = Track(sysid, a[:, 0], a[:, 1:3], a[:, 3], a[:, 4:7])
     return out
@@ -150,18 +139,11 @@ def resample(tracks: Mapping[int, Track], t_s: Array) -> tuple[Array, Array]:
 
 def target_track(messages: Iterable[LogMessage], start_unix_ns: int) -> tuple[Array, Array]:
     """``/target/state`` as t_s (K,) and ne_m (K, 2)."""
-    rows = []
-    for m in messages:
-        if m.topic != "/target/state":
-            continue
-        d = m.data
-        try:
-            rows.append(
-                ((m.log_time_ns - start_unix_ns) / 1e9, float(d["north_m"]), float(d["east_m"]))
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise bad_message(m, exc) from exc
-    a = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    return _target_track(collect(messages, {"truth"}), start_unix_ns)
+
+
+def _target_track(series: LogSeries, start_unix_ns: int) -> tuple[Array, Array]:
+    a = time_table(series.truth, start_unix_ns)[:, :3]
     return a[:, 0], a[:, 1:3]
 
 
@@ -170,7 +152,11 @@ def target_ne_m(
 ) -> Array:
     """The (fixed) target: the last logged estimate, else the mission's target_north_m/
     target_east_m, else an error."""
-    _, ne = target_track(messages, start_unix_ns)
+    return _target_ne_m(collect(messages, {"truth"}), start_unix_ns, mission)
+
+
+def _target_ne_m(series: LogSeries, start_unix_ns: int, mission: Mapping[str, Any]) -> Array:
+    _, ne = _target_track(series, start_unix_ns)
     if ne.shape[0]:
         return np.asarray(ne[-1], dtype=np.float64)
     if "target_north_m" in mission and "target_east_m" in mission:
@@ -223,7 +209,7 @@ class FlightAnalysis:
 
 
 def analyze_messages(
-    messages: list[LogMessage],
+    messages: Iterable[LogMessage],
     mission: Mapping[str, Any],
     start_unix_ns: int,
     *,
@@ -231,17 +217,30 @@ def analyze_messages(
     overrides: Mapping[str, Any] | None = None,
 ) -> FlightAnalysis:
     """Resample the logged positions and compute the mission metrics."""
+    series = collect(messages, ANALYSIS_KINDS)
+    return analyze_series(series, mission, start_unix_ns, dt_s=dt_s, overrides=overrides)
+
+
+def analyze_series(
+    logged: LogSeries,
+    mission: Mapping[str, Any],
+    start_unix_ns: int,
+    *,
+    dt_s: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> FlightAnalysis:
+    """:func:`analyze_messages` of collected series."""
     cfg = mission_config(mission, overrides)
-    tracks = vehicle_tracks(messages, start_unix_ns)
+    tracks = tracks_from_series(logged, start_unix_ns)
     t = common_time_base(tracks, dt_s)
     q, vel = resample(tracks, t)
     speed = np.hypot(vel[..., 0], vel[..., 1])
-    truth = truth_track(messages, start_unix_ns)
+    truth = truth_from_series(logged, start_unix_ns)
     truth_t: Array | None = None
     if truth is not None and truth.moving:
         # Judged until the team stopped flying the law: a moving target drives on while
         # the end actions hold the vehicles, which a fixed one's criteria do not see.
-        end = guidance_end_s(messages, start_unix_ns)
+        end = _guidance_end_s(logged, start_unix_ns)
         if end is not None and np.count_nonzero(t <= end) >= 2:
             t = t[t <= end]
             q, vel = q[: t.size], vel[: t.size]
@@ -263,11 +262,11 @@ def analyze_messages(
         )
         run = replace(run, t_lb_s=time_lower_bound_s(q[0], tgt_start, cfg))
     else:
-        tgt = tgt_start = target_ne_m(messages, start_unix_ns, mission)
+        tgt = tgt_start = _target_ne_m(logged, start_unix_ns, mission)
         run = trajectory_metrics(t, q, tgt, cfg)
         series = {k: np.asarray(v, dtype=np.float64) for k, v in metric_series(q, tgt, cfg).items()}
     ok = criteria_series(series["eta_d"], series["radial_error"], series["spacing_error_deg"])
-    t_guided = guidance_start_s(messages, start_unix_ns)
+    t_guided = _guidance_start_s(logged, start_unix_ns)
     metrics = {
         **run.as_dict(),
         **smoothness(t, q, vel, ok, run.t_conv_s, tgt_start, cfg).as_dict(),
@@ -275,7 +274,7 @@ def analyze_messages(
         # the law it is t_conv_s - guidance_start_s.
         "guidance_start_s": t_guided,
     }
-    tracking = analyze_tracking(messages, mission, start_unix_ns, cfg, truth)
+    tracking = tracking_from_series(logged, mission, start_unix_ns, cfg, truth)
     if tracking is not None:
         metrics.update(tracking.metrics)
     return FlightAnalysis(
@@ -289,6 +288,19 @@ def analyze_log(
     return analyze_messages(
         log.messages, log.mission, log.start_unix_ns, dt_s=dt_s, overrides=overrides
     )
+
+
+def analyze_file(
+    source: Source, *, dt_s: float | None = None, overrides: Mapping[str, Any] | None = None
+) -> tuple[FlightAnalysis, LogSeries, LogInfo]:
+    """:func:`analyze_log` of a file read as a stream: one pass, keeping only the series of
+    :mod:`bridge.flightlog.series` (which :mod:`bridge.flightlog.latency` reads too), not
+    the messages. Same results, bit for bit."""
+    reader = LogReader(source)
+    series = collect(reader.messages(wanted=reads))
+    info = reader.info
+    a = analyze_series(series, info.mission, info.start_unix_ns, dt_s=dt_s, overrides=overrides)
+    return a, series, info
 
 
 def json_safe(metrics: Mapping[str, Any]) -> dict[str, Any]:

@@ -203,19 +203,17 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from bridge.flightlog.analysis import analyze_log, json_safe
-    from bridge.flightlog.reader import read_log
+    from bridge.flightlog.analysis import analyze_file, json_safe
+    from bridge.flightlog.latency import summary_from_series
 
-    log = read_log(args.file)
-    a = analyze_log(log, dt_s=args.dt, overrides=dict(args.set))
+    # One streaming pass: the numbers the metrics and the latency need, not the messages.
+    a, series, _ = analyze_file(args.file, dt_s=args.dt, overrides=dict(args.set))
     metrics = json_safe(a.metrics)
     if args.plot is not None:
         from bridge.flightlog.plot import plot_analysis
 
         plot_analysis(a, args.plot, title=str(args.file))
-    from bridge.flightlog.latency import latency_summary
-
-    latency = latency_summary(log)
+    latency = summary_from_series(series)
     if args.json:
         out = dict(metrics)
         out.update(latency)

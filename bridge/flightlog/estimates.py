@@ -43,7 +43,6 @@ does not double the information.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -54,13 +53,12 @@ from numpy.typing import NDArray
 from bridge.estimation.ekf import ConstantVelocity, TargetEstimate, from_prior, nees
 from bridge.estimation.pcrlb import Bound, bound_from_prior, bound_predict, bound_update
 from bridge.estimation.ranging import RangeSet, slant_fim
-from bridge.flightlog.reader import LogMessage, bad_message
+from bridge.flightlog.message import LogMessage
+from bridge.flightlog.series import LogSeries, Rows, collect
 from bridge.guidance.config import MissionConfig
 
 Array = NDArray[np.float64]
 
-RANGE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/range$")
-ESTIMATE_TOPIC_RE = re.compile(r"^/vehicle/(\d+)/target_estimate$")
 TRUTH_TOPIC = "/target/state"
 
 PRIOR_SIGMA_KEY = "target_prior_sigma_m"
@@ -102,28 +100,23 @@ class TruthTrack:
         return np.asarray(out)
 
 
+def time_table(rows: Rows, start_unix_ns: int) -> Array:
+    """Collected rows as one (K, 1 + width) array: seconds since mission start, then the
+    values, in log-time order (stable)."""
+    t_ns, values = rows.ordered()
+    return np.column_stack([(t_ns - start_unix_ns) / 1e9, values]).reshape(-1, 1 + rows.width)
+
+
 def truth_track(messages: Iterable[LogMessage], start_unix_ns: int) -> TruthTrack | None:
     """The ground truth of ``/target/state`` (velocity 0 where a log has none), or None."""
-    rows = []
-    for m in messages:
-        if m.topic != TRUTH_TOPIC:
-            continue
-        d = m.data
-        try:
-            rows.append(
-                (
-                    (m.log_time_ns - start_unix_ns) / 1e9,
-                    float(d["north_m"]),
-                    float(d["east_m"]),
-                    float(d.get("vn_m_s", 0.0)),
-                    float(d.get("ve_m_s", 0.0)),
-                )
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise bad_message(m, exc) from exc
-    if not rows:
+    return truth_from_series(collect(messages, {"truth"}), start_unix_ns)
+
+
+def truth_from_series(series: LogSeries, start_unix_ns: int) -> TruthTrack | None:
+    """:func:`truth_track` of collected series."""
+    if not len(series.truth):
         return None
-    a = np.asarray(rows, dtype=np.float64)
+    a = time_table(series.truth, start_unix_ns)
     a = a[np.argsort(a[:, 0], kind="stable")]
     return TruthTrack(a[:, 0], a[:, 1:3], a[:, 3:5])
 
@@ -142,30 +135,14 @@ class EstimateTrack:
 
 def estimate_tracks(messages: Iterable[LogMessage], start_unix_ns: int) -> dict[int, EstimateTrack]:
     """Every ``/vehicle/<sysid>/target_estimate`` topic, keyed by sysid (sorted)."""
-    rows: dict[int, list[list[float]]] = {}
-    for m in messages:
-        match = ESTIMATE_TOPIC_RE.match(m.topic)
-        if match is None:
-            continue
-        d = m.data
-        try:
-            cov = [float(v) for v in d["cov_ne_m2"]]
-            if len(cov) != 4:
-                raise ValueError(f"cov_ne_m2 has {len(cov)} values, not 4")
-            row = [
-                (m.log_time_ns - start_unix_ns) / 1e9,
-                float(d["north_m"]),
-                float(d["east_m"]),
-                float(d["vn_m_s"]),
-                float(d["ve_m_s"]),
-                *cov,
-            ]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise bad_message(m, exc) from exc
-        rows.setdefault(int(match.group(1)), []).append(row)
+    return estimates_from_series(collect(messages, {"estimate"}), start_unix_ns)
+
+
+def estimates_from_series(series: LogSeries, start_unix_ns: int) -> dict[int, EstimateTrack]:
+    """:func:`estimate_tracks` of collected series."""
     out: dict[int, EstimateTrack] = {}
-    for sysid in sorted(rows):
-        a = np.asarray(rows[sysid], dtype=np.float64)
+    for sysid in sorted(series.estimates):
+        a = time_table(series.estimates[sysid], start_unix_ns)
         a = a[np.argsort(a[:, 0], kind="stable")]
         out[sysid] = EstimateTrack(
             sysid, a[:, 0], a[:, 1:3], a[:, 3:5], a[:, 5:9].reshape(-1, 2, 2)
@@ -175,24 +152,24 @@ def estimate_tracks(messages: Iterable[LogMessage], start_unix_ns: int) -> dict[
 
 def logged_ranges(messages: Iterable[LogMessage], start_unix_ns: int) -> RangeSet:
     """Every ``/vehicle/<sysid>/range`` measurement, once each, in time order."""
-    seen: set[tuple[int, int, float, float, float, float]] = set()
-    rows = []
-    for m in messages:
-        match = RANGE_TOPIC_RE.match(m.topic)
-        if match is None:
-            continue
-        d = m.data
-        try:
-            n, e, down = float(d["north_m"]), float(d["east_m"]), float(d["down_m"])
-            r, var = float(d["range_m"]), float(d["variance_m2"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise bad_message(m, exc) from exc
-        key = (int(match.group(1)), m.log_time_ns, r, n, e, down)
-        if key in seen:
-            continue
-        seen.add(key)
-        rows.append(((m.log_time_ns - start_unix_ns) / 1e9, n, e, down, r, var))
-    a = np.asarray(rows, dtype=np.float64).reshape(-1, 6)
+    return ranges_from_series(collect(messages, {"range"}), start_unix_ns)
+
+
+def ranges_from_series(series: LogSeries, start_unix_ns: int) -> RangeSet:
+    """:func:`logged_ranges` of collected series. A repeat (same vehicle, log time, range
+    and position as an earlier one in log-time order) is dropped."""
+    t_ns, v = series.ranges.ordered()  # columns: sysid, north, east, down, range, variance
+    # Equal keys made adjacent, each group in log-time order; the first of a group stays.
+    key = (v[:, 3], v[:, 2], v[:, 1], v[:, 4], t_ns, v[:, 0])
+    order = np.lexsort((np.arange(t_ns.size), *key))
+    same = np.ones(t_ns.size, dtype=bool)
+    for col in key:
+        s = col[order]
+        same[1:] &= s[1:] == s[:-1]
+    same[0] = False
+    keep = np.ones(t_ns.size, dtype=bool)
+    keep[order[same]] = False
+    a = np.column_stack([(t_ns[keep] - start_unix_ns) / 1e9, v[keep, 1:]]).reshape(-1, 6)
     a = a[np.argsort(a[:, 0], kind="stable")]
     return RangeSet(
         t_s=np.ascontiguousarray(a[:, 0]),
@@ -293,7 +270,7 @@ def _nan_to_none(x: float) -> float | None:
 
 
 def analyze_tracking(
-    messages: list[LogMessage],
+    messages: Iterable[LogMessage],
     mission: Mapping[str, Any],
     start_unix_ns: int,
     cfg: MissionConfig,
@@ -304,12 +281,24 @@ def analyze_tracking(
     Raises :class:`LogFormatError` (via the reader) for a malformed message; a log with
     estimates but no ``/target/state`` truth gives metrics of None.
     """
-    estimates = estimate_tracks(messages, start_unix_ns)
+    series = collect(messages, {"estimate", "range", "truth"})
+    return tracking_from_series(series, mission, start_unix_ns, cfg, truth)
+
+
+def tracking_from_series(
+    series: LogSeries,
+    mission: Mapping[str, Any],
+    start_unix_ns: int,
+    cfg: MissionConfig,
+    truth: TruthTrack | None = None,
+) -> TrackingAnalysis | None:
+    """:func:`analyze_tracking` of collected series."""
+    estimates = estimates_from_series(series, start_unix_ns)
     if not estimates:
         return None
     if truth is None:
-        truth = truth_track(messages, start_unix_ns)
-    ranges = logged_ranges(messages, start_unix_ns)
+        truth = truth_from_series(series, start_unix_ns)
+    ranges = ranges_from_series(series, start_unix_ns)
     if truth is None:
         metrics: dict[str, Any] = dict.fromkeys(
             ("target_error_m", "target_error_max_m", "nees", "pcrlb_m"), None

@@ -15,33 +15,40 @@ bit; then few or no reports match and the figure is missing rather than wrong.
 
 Why it matters: on a machine too slow for ``--speed``, setpoints queued for seconds of
 simulated time and the vehicles flew on stale commands (docs/sitl.md); a flight whose
-commands arrive late does not test the guidance. Pure: it reads a :class:`FlightLog`.
+commands arrive late does not test the guidance. Pure: it reads the series that
+:func:`bridge.flightlog.series.collect` keeps (the sends, and the reports parsed from the
+raw datagrams as they stream past), so a long log need not be held in memory.
 """
 
 from __future__ import annotations
 
-import bisect
-import re
-import struct
-from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from bridge.flightlog.reader import FlightLog
-from bridge.flightlog.replay import recorded_frames
-from bridge.mavlink.codec import MavlinkCodec
+from bridge.flightlog.series import MSGID_POSITION_TARGET_LOCAL_NED, LogSeries, collect
 
-__all__ = ["KEPT_UP_P99_S", "LatencyStats", "command_latency", "latency_summary"]
+__all__ = [
+    "KEPT_UP_P99_S",
+    "LATENCY_KINDS",
+    "MSGID_POSITION_TARGET_LOCAL_NED",
+    "LatencyStats",
+    "command_latency",
+    "latency_from_series",
+    "latency_summary",
+    "summary_from_series",
+]
+
+Array = NDArray[np.float64]
 
 #: A flight "kept up" when the p99 command latency is at most this (simulated s): at the
 #: default 5 m/s, 0.5 s of stale command is 2.5 m, a quarter of the 10 m band between the
 #: collision radius (5 m) and the sensing radius (15 m) in which the law avoids others.
 KEPT_UP_P99_S = 0.5
 
-MSGID_POSITION_TARGET_LOCAL_NED = 85
-_WANTED = frozenset({MSGID_POSITION_TARGET_LOCAL_NED})
-_VEHICLE_TOPIC = re.compile(r"^/vehicle/(\d+)/(setpoint|guidance)$")
+LATENCY_KINDS = frozenset({"guidance", "setpoint", "mavlink"})
 
 
 @dataclass(frozen=True)
@@ -58,16 +65,8 @@ class LatencyStats:
                 "max_s": self.max_s}  # fmt: skip
 
 
-def _f32(x: float) -> float:
-    return float(struct.unpack("<f", struct.pack("<f", x))[0])
-
-
-def _key(vn: float, ve: float, vd: float) -> tuple[float, float, float]:
-    return (_f32(vn), _f32(ve), _f32(vd))
-
-
-def _stats(values: list[float]) -> LatencyStats | None:
-    if not values:
+def _stats(values: Array) -> LatencyStats | None:
+    if not values.size:
         return None
     a = np.asarray(values)
     return LatencyStats(
@@ -80,51 +79,61 @@ def _stats(values: list[float]) -> LatencyStats | None:
 
 def command_latency(log: FlightLog) -> tuple[dict[int, LatencyStats], LatencyStats | None]:
     """Per vehicle and over all vehicles; empty / None when nothing could be matched."""
-    window: dict[int, tuple[float, float]] = {}  # first and last guidance step
-    setpoints: dict[int, list[tuple[float, tuple[float, float, float]]]] = defaultdict(list)
-    for m in log.messages:
-        match = _VEHICLE_TOPIC.match(m.topic)
-        if match is None:
+    return latency_from_series(collect(log.messages, LATENCY_KINDS))
+
+
+def latency_from_series(
+    series: LogSeries,
+) -> tuple[dict[int, LatencyStats], LatencyStats | None]:
+    """:func:`command_latency` of collected series."""
+    lat: dict[int, Array] = {}
+    for sysid, (lo, hi) in series.guidance_t_s.items():
+        sent, reports = series.setpoints.get(sysid), series.reports.get(sysid)
+        if sent is None or reports is None:
             continue
-        sysid, d = int(match.group(1)), m.data
-        t = float(d["t_s"])
-        if match.group(2) == "guidance":
-            lo, hi = window.get(sysid, (t, t))
-            window[sysid] = (min(lo, t), max(hi, t))
-        else:
-            setpoints[sysid].append((t, _key(d["vn_m_s"], d["ve_m_s"], d["vd_m_s"])))
-    # Send times of each commanded value within the guidance phase, sorted once.
-    sent: dict[int, dict[tuple[float, float, float], list[float]]] = {}
-    for sysid, (lo, hi) in window.items():
-        by_key: dict[tuple[float, float, float], list[float]] = defaultdict(list)
-        for t, key in sorted(setpoints[sysid]):
-            if lo <= t <= hi:
-                by_key[key].append(t)
-        sent[sysid] = by_key
-    codecs: dict[int, MavlinkCodec] = {}
-    lat: dict[int, list[float]] = defaultdict(list)
-    for frame in recorded_frames(log, "in"):
-        if frame.sysid not in sent:
-            continue
-        lo, hi = window[frame.sysid]
-        codec = codecs.setdefault(frame.sysid, MavlinkCodec(255, 0))
-        for msg in codec.parse_buffer(frame.raw, wanted=_WANTED):
-            if msg.get_msgId() != MSGID_POSITION_TARGET_LOCAL_NED:
-                continue
-            t_report = msg.time_boot_ms / 1000.0
-            if msg.get_srcSystem() != frame.sysid or not lo <= t_report <= hi:
-                continue
-            times = sent[frame.sysid].get((float(msg.vx), float(msg.vy), float(msg.vz)), [])
-            i = bisect.bisect_right(times, t_report)
-            if i > 0:
-                lat[frame.sysid].append(t_report - times[i - 1])
+        values = _latencies(sent.ordered()[1], reports.ordered()[1], lo, hi)
+        if values.size:
+            lat[sysid] = values
     per = {sysid: st for sysid in sorted(lat) if (st := _stats(lat[sysid])) is not None}
-    return per, _stats([x for sysid in sorted(lat) for x in lat[sysid]])
+    every = [lat[sysid] for sysid in sorted(lat)]
+    return per, _stats(np.concatenate(every)) if every else None
+
+
+def _latencies(sent: Array, reports: Array, lo: float, hi: float) -> Array:
+    """For each report (t, vx, vy, vz) within [lo, hi] whose velocity equals a send's
+    (t, vn, ve, vd; float32 values) within [lo, hi] at or before it, the report's time
+    minus the latest such send's. Equality is the float32 values' (0.0 equals -0.0, NaN
+    equals nothing), as when the values are dict keys."""
+    sent = sent[(lo <= sent[:, 0]) & (sent[:, 0] <= hi)]
+    reports = reports[(lo <= reports[:, 0]) & (reports[:, 0] <= hi)]
+    rows = np.concatenate([sent, reports])
+    kind = np.concatenate([np.zeros(len(sent)), np.ones(len(reports))])  # 0 send, 1 report
+    vel = rows[:, 1:].astype(np.float32) + np.float32(0.0)  # -0.0 + 0.0 is 0.0
+    usable = ~np.isnan(vel).any(axis=1)
+    rows, kind, vel = rows[usable], kind[usable], vel[usable]
+    if not np.any(kind == 1) or not np.any(kind == 0):
+        return np.zeros(0)
+    _, key = np.unique(np.ascontiguousarray(vel).view(np.uint32), axis=0, return_inverse=True)
+    key = key.reshape(-1)
+    t = rows[:, 0]
+    # By velocity, then time, a send before a report at the same time (it counts).
+    order = np.lexsort((kind, t, key))
+    key, t, is_report = key[order], t[order], kind[order] == 1
+    pos = np.arange(t.size)
+    last_send = np.maximum.accumulate(np.where(is_report, -1, pos))
+    group_start = np.searchsorted(key, key, side="left")
+    matched = is_report & (last_send >= group_start)
+    return np.asarray(t[matched] - t[last_send[matched]], dtype=np.float64)
 
 
 def latency_summary(log: FlightLog) -> dict[str, object]:
     """``command_latency`` (over all vehicles, or None) and ``kept_up`` (None if unknown)."""
-    _, overall = command_latency(log)
+    return summary_from_series(collect(log.messages, LATENCY_KINDS))
+
+
+def summary_from_series(series: LogSeries) -> dict[str, object]:
+    """:func:`latency_summary` of collected series."""
+    _, overall = latency_from_series(series)
     if overall is None:
         return {"command_latency": None, "kept_up": None}
     return {"command_latency": overall.as_dict(), "kept_up": overall.p99_s <= KEPT_UP_P99_S}

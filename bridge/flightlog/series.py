@@ -1,0 +1,249 @@
+"""The numbers analysis reads, collected from a stream of messages into compact arrays.
+
+``nf-log analyze`` needs a few fields of a few topics; :func:`collect` decodes only those
+as the messages stream past and keeps them as float64 (``array`` module buffers while
+growing), dropping the raw bytes. Per sample that is 8 bytes a number plus 16 for the log
+time and the arrival index:
+
+=====================================  =====================================  ========
+topic                                  kept                                    bytes
+=====================================  =====================================  ========
+``/vehicle/<sysid>/state``             north, east, down, vn, ve, vd           64
+``/target/state``                      north, east, vn, ve                     48
+``/vehicle/<sysid>/target_estimate``   north, east, vn, ve, cov (4)            80
+``/vehicle/<sysid>/range``             sysid, north, east, down, range, var    64
+``/vehicle/<sysid>/setpoint``          t_s, vn, ve, vd (float32 values)        48
+``/vehicle/<sysid>/mavlink`` (in)      POSITION_TARGET_LOCAL_NED only:         48
+                                       time_boot_ms / 1000, vx, vy, vz
+``/vehicle/<sysid>/guidance``          first and last time only                O(1)
+=====================================  =====================================  ========
+
+Every other topic (pose, fixes, scene, events, outgoing MAVLink) is skipped undecoded.
+
+Order: the messages may come in any order (a file's order, or log-time order). Every row
+carries its log time and its arrival index, and :meth:`Rows.ordered` sorts by both, which
+is the order of ``read_log(...).messages`` restricted to the rows: the stable log-time
+sort of the whole log. So results do not depend on which order the messages came in.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import re
+import struct
+from array import array
+from collections.abc import Callable, Collection, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bridge.flightlog.message import LogMessage, bad_message
+from bridge.mavlink.codec import MavlinkCodec
+
+__all__ = ["ALL_KINDS", "LogSeries", "Rows", "collect", "reads"]
+
+MSGID_POSITION_TARGET_LOCAL_NED = 85
+_WANTED = frozenset({MSGID_POSITION_TARGET_LOCAL_NED})
+_VEHICLE_TOPIC = re.compile(
+    r"^/vehicle/(\d+)/(state|guidance|setpoint|mavlink|range|target_estimate)$"
+)
+TRUTH_TOPIC = "/target/state"
+
+ALL_KINDS = frozenset({"state", "truth", "guidance", "setpoint", "mavlink", "range", "estimate"})
+_KIND = {"target_estimate": "estimate"}
+
+
+class Rows:
+    """Rows of ``width`` floats, each stamped with a log time (ns) and an arrival index."""
+
+    __slots__ = ("seq", "t_ns", "vals", "width")
+
+    def __init__(self, width: int) -> None:
+        self.width = width
+        self.t_ns = array("q")
+        self.seq = array("q")
+        self.vals = array("d")
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+    def add(self, t_ns: int, seq: int, values: Iterable[float]) -> None:
+        self.vals.extend(values)
+        self.t_ns.append(t_ns)
+        self.seq.append(seq)
+
+    def ordered(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """(log times (K,), values (K, width)) sorted by log time, then arrival."""
+        t = np.frombuffer(self.t_ns, dtype=np.int64) if len(self) else np.zeros(0, np.int64)
+        seq = np.frombuffer(self.seq, dtype=np.int64) if len(self) else np.zeros(0, np.int64)
+        v = np.frombuffer(self.vals, dtype=np.float64) if len(self) else np.zeros(0)
+        order = np.lexsort((seq, t))
+        return t[order], v.reshape(-1, self.width)[order]
+
+
+def _rows(table: dict[int, Rows], sysid: int, width: int) -> Rows:
+    rows = table.get(sysid)
+    if rows is None:
+        rows = table[sysid] = Rows(width)
+    return rows
+
+
+def _f32(x: float) -> float:
+    return float(struct.unpack("<f", struct.pack("<f", x))[0])
+
+
+@dataclass
+class LogSeries:
+    """What :func:`collect` kept, per vehicle where it is per vehicle (see the module
+    docstring). ``guidance_ns``/``guidance_t_s``: first and last guidance step by log time
+    and by the ``t_s`` field."""
+
+    states: dict[int, Rows] = field(default_factory=dict)
+    truth: Rows = field(default_factory=lambda: Rows(4))
+    estimates: dict[int, Rows] = field(default_factory=dict)
+    ranges: Rows = field(default_factory=lambda: Rows(6))
+    setpoints: dict[int, Rows] = field(default_factory=dict)
+    reports: dict[int, Rows] = field(default_factory=dict)
+    guidance_ns: dict[int, tuple[int, int]] = field(default_factory=dict)
+    guidance_t_s: dict[int, tuple[float, float]] = field(default_factory=dict)
+    codecs: dict[int, MavlinkCodec] = field(default_factory=dict)
+    messages: int = 0
+
+    # -- one handler per kind: (message, sysid, arrival index) ----------------------------
+
+    def _state(self, m: LogMessage, sysid: int, seq: int) -> None:
+        d = m.data
+        try:
+            row = (
+                float(d["north_m"]),
+                float(d["east_m"]),
+                float(d["down_m"]),
+                float(d.get("vn_m_s", 0.0)),
+                float(d.get("ve_m_s", 0.0)),
+                float(d.get("vd_m_s", 0.0)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad_message(m, exc) from exc
+        _rows(self.states, sysid, 6).add(m.log_time_ns, seq, row)
+
+    def _truth(self, m: LogMessage, sysid: int, seq: int) -> None:
+        d = m.data
+        try:
+            row = (
+                float(d["north_m"]),
+                float(d["east_m"]),
+                float(d.get("vn_m_s", 0.0)),
+                float(d.get("ve_m_s", 0.0)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad_message(m, exc) from exc
+        self.truth.add(m.log_time_ns, seq, row)
+
+    def _estimate(self, m: LogMessage, sysid: int, seq: int) -> None:
+        d = m.data
+        try:
+            cov = [float(v) for v in d["cov_ne_m2"]]
+            if len(cov) != 4:
+                raise ValueError(f"cov_ne_m2 has {len(cov)} values, not 4")
+            row = (
+                float(d["north_m"]),
+                float(d["east_m"]),
+                float(d["vn_m_s"]),
+                float(d["ve_m_s"]),
+                *cov,
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad_message(m, exc) from exc
+        _rows(self.estimates, sysid, 8).add(m.log_time_ns, seq, row)
+
+    def _range(self, m: LogMessage, sysid: int, seq: int) -> None:
+        d = m.data
+        try:
+            n, e, down = float(d["north_m"]), float(d["east_m"]), float(d["down_m"])
+            r, var = float(d["range_m"]), float(d["variance_m2"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad_message(m, exc) from exc
+        self.ranges.add(m.log_time_ns, seq, (float(sysid), n, e, down, r, var))
+
+    def _guidance(self, m: LogMessage, sysid: int, seq: int) -> None:
+        t_ns = m.log_time_ns
+        lo, hi = self.guidance_ns.get(sysid, (t_ns, t_ns))
+        self.guidance_ns[sysid] = (min(lo, t_ns), max(hi, t_ns))
+        t = self._t_s(m)
+        lo_s, hi_s = self.guidance_t_s.get(sysid, (t, t))
+        self.guidance_t_s[sysid] = (min(lo_s, t), max(hi_s, t))
+
+    def _setpoint(self, m: LogMessage, sysid: int, seq: int) -> None:
+        d = m.data
+        try:
+            row = (
+                float(d["t_s"]),
+                _f32(d["vn_m_s"]),
+                _f32(d["ve_m_s"]),
+                _f32(d["vd_m_s"]),
+            )
+        except (KeyError, TypeError, ValueError, struct.error) as exc:
+            raise bad_message(m, exc) from exc
+        _rows(self.setpoints, sysid, 4).add(m.log_time_ns, seq, row)
+
+    def _mavlink(self, m: LogMessage, sysid: int, seq: int) -> None:
+        d = m.data
+        if d.get("direction") != "in":
+            return
+        try:
+            raw = base64.b64decode(d["data_b64"], validate=True)
+        except (KeyError, TypeError, binascii.Error) as exc:
+            raise bad_message(m, exc) from exc
+        codec = self.codecs.get(sysid)
+        if codec is None:
+            codec = self.codecs[sysid] = MavlinkCodec(255, 0)
+        for msg in codec.parse_buffer(raw, wanted=_WANTED):
+            if msg.get_msgId() != MSGID_POSITION_TARGET_LOCAL_NED or msg.get_srcSystem() != sysid:
+                continue
+            row = (msg.time_boot_ms / 1000.0, float(msg.vx), float(msg.vy), float(msg.vz))
+            _rows(self.reports, sysid, 4).add(m.log_time_ns, seq, row)
+
+    @staticmethod
+    def _t_s(m: LogMessage) -> float:
+        try:
+            return float(m.data["t_s"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad_message(m, exc) from exc
+
+    def handler(
+        self, topic: str, kinds: Collection[str]
+    ) -> tuple[Callable[[LogMessage, int, int], None], int] | None:
+        """(handler, sysid) for a topic analysis reads, None for one it skips."""
+        if topic == TRUTH_TOPIC:
+            return (self._truth, 0) if "truth" in kinds else None
+        match = _VEHICLE_TOPIC.match(topic)
+        if match is None:
+            return None
+        kind = _KIND.get(match.group(2), match.group(2))
+        if kind not in kinds:
+            return None
+        return getattr(self, f"_{kind}"), int(match.group(1))
+
+
+def reads(topic: str, kinds: Collection[str] = ALL_KINDS) -> bool:
+    """Whether :func:`collect` reads ``topic`` for ``kinds`` (a reader can skip the rest)."""
+    return LogSeries().handler(topic, kinds) is not None
+
+
+def collect(messages: Iterable[LogMessage], kinds: Collection[str] = ALL_KINDS) -> LogSeries:
+    """The series of ``kinds`` (default all) from ``messages``, in any order."""
+    series = LogSeries()
+    handlers: dict[str, tuple[Callable[[LogMessage, int, int], None], int] | None] = {}
+    seq = -1
+    for seq, m in enumerate(messages):
+        topic = m.topic
+        try:
+            h = handlers[topic]
+        except KeyError:
+            h = handlers[topic] = series.handler(topic, kinds)
+        if h is not None:
+            h[0](m, h[1], seq)
+    series.messages = seq + 1
+    return series
