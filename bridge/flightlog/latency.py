@@ -91,7 +91,7 @@ def latency_from_series(
         sent, reports = series.setpoints.get(sysid), series.reports.get(sysid)
         if sent is None or reports is None:
             continue
-        values = _latencies(sent.ordered()[1], reports.ordered()[1], lo, hi)
+        values = _latencies(*sent.arrays(), *reports.arrays(), lo, hi)
         if values.size:
             lat[sysid] = values
     per = {sysid: st for sysid in sorted(lat) if (st := _stats(lat[sysid])) is not None}
@@ -99,23 +99,29 @@ def latency_from_series(
     return per, _stats(np.concatenate(every)) if every else None
 
 
-def _latencies(sent: Array, reports: Array, lo: float, hi: float) -> Array:
-    """For each report (t, vx, vy, vz) within [lo, hi] whose velocity equals a send's
-    (t, vn, ve, vd; float32 values) within [lo, hi] at or before it, the report's time
-    minus the latest such send's. Equality is the float32 values' (0.0 equals -0.0, NaN
-    equals nothing), as when the values are dict keys."""
-    sent = sent[(lo <= sent[:, 0]) & (sent[:, 0] <= hi)]
-    reports = reports[(lo <= reports[:, 0]) & (reports[:, 0] <= hi)]
-    rows = np.concatenate([sent, reports])
-    kind = np.concatenate([np.zeros(len(sent)), np.ones(len(reports))])  # 0 send, 1 report
-    vel = rows[:, 1:].astype(np.float32) + np.float32(0.0)  # -0.0 + 0.0 is 0.0
+def _latencies(
+    sent_t: Array,
+    sent_v: NDArray[np.float32],
+    report_t: Array,
+    report_v: NDArray[np.float32],
+    lo: float,
+    hi: float,
+) -> Array:
+    """For each report (time, float32 velocity) within [lo, hi] whose velocity equals that
+    of a send within [lo, hi] at or before it, the report's time minus the latest such
+    send's. Equality is the float32 values' (0.0 equals -0.0, NaN equals nothing), as when
+    the values are dict keys."""
+    s = (lo <= sent_t) & (sent_t <= hi)
+    r = (lo <= report_t) & (report_t <= hi)
+    t = np.concatenate([sent_t[s], report_t[r]])
+    vel = np.concatenate([sent_v[s], report_v[r]]) + np.float32(0.0)  # -0.0 + 0.0 is 0.0
+    kind = np.concatenate([np.zeros(int(s.sum())), np.ones(int(r.sum()))])  # 0 send, 1 report
     usable = ~np.isnan(vel).any(axis=1)
-    rows, kind, vel = rows[usable], kind[usable], vel[usable]
+    t, vel, kind = t[usable], vel[usable], kind[usable]
     if not np.any(kind == 1) or not np.any(kind == 0):
         return np.zeros(0)
     _, key = np.unique(np.ascontiguousarray(vel).view(np.uint32), axis=0, return_inverse=True)
     key = key.reshape(-1)
-    t = rows[:, 0]
     # By velocity, then time, a send before a report at the same time (it counts).
     order = np.lexsort((kind, t, key))
     key, t, is_report = key[order], t[order], kind[order] == 1

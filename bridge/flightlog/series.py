@@ -1,29 +1,32 @@
 """The numbers analysis reads, collected from a stream of messages into compact arrays.
 
 ``nf-log analyze`` needs a few fields of a few topics; :func:`collect` decodes only those
-as the messages stream past and keeps them as float64 (``array`` module buffers while
-growing), dropping the raw bytes. Per sample that is 8 bytes a number plus 16 for the log
-time and the arrival index:
+as the messages stream past and keeps their numbers in ``array`` module buffers, dropping
+the raw bytes. Per sample:
 
 =====================================  =====================================  ========
 topic                                  kept                                    bytes
 =====================================  =====================================  ========
-``/vehicle/<sysid>/state``             north, east, down, vn, ve, vd           64
-``/target/state``                      north, east, vn, ve                     48
-``/vehicle/<sysid>/target_estimate``   north, east, vn, ve, cov (4)            80
-``/vehicle/<sysid>/range``             sysid, north, east, down, range, var    64
-``/vehicle/<sysid>/setpoint``          t_s, vn, ve, vd (float32 values)        48
-``/vehicle/<sysid>/mavlink`` (in)      POSITION_TARGET_LOCAL_NED only:         48
-                                       time_boot_ms / 1000, vx, vy, vz
+``/vehicle/<sysid>/state``             log time; north, east, down, vn, ve,    56
+                                       vd (float64)
+``/target/state``                      log time; north, east, vn, ve           40
+``/vehicle/<sysid>/target_estimate``   log time; north, east, vn, ve, cov (4)  72
+``/vehicle/<sysid>/range``             log time; sysid, north, east, down,     56
+                                       range, variance
+``/vehicle/<sysid>/setpoint``          t_s (float64); vn, ve, vd (float32)     20
+``/vehicle/<sysid>/mavlink`` (in)      POSITION_TARGET_LOCAL_NED only:         20
+                                       time_boot_ms / 1000; vx, vy, vz
 ``/vehicle/<sysid>/guidance``          first and last time only                O(1)
 =====================================  =====================================  ========
 
 Every other topic (pose, fixes, scene, events, outgoing MAVLink) is skipped undecoded.
 
-Order: the messages may come in any order (a file's order, or log-time order). Every row
-carries its log time and its arrival index, and :meth:`Rows.ordered` sorts by both, which
-is the order of ``read_log(...).messages`` restricted to the rows: the stable log-time
-sort of the whole log. So results do not depend on which order the messages came in.
+Order: the messages may come in any order (a file's order, or log-time order). Rows are
+kept in arrival order, and :meth:`Rows.ordered` sorts them stably by log time, which is
+the order of ``read_log(...).messages`` restricted to them (the stable log-time sort of
+the whole log restricted to some messages is the stable sort of those messages). So
+results do not depend on which order the messages came in. The latency's rows need no
+order: it matches values, and takes percentiles.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import struct
 from array import array
 from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,7 +46,7 @@ from numpy.typing import NDArray
 from bridge.flightlog.message import LogMessage, bad_message
 from bridge.mavlink.codec import MavlinkCodec
 
-__all__ = ["ALL_KINDS", "LogSeries", "Rows", "collect", "reads"]
+__all__ = ["ALL_KINDS", "LogSeries", "Rows", "Stamped", "collect", "reads"]
 
 MSGID_POSITION_TARGET_LOCAL_NED = 85
 _WANTED = frozenset({MSGID_POSITION_TARGET_LOCAL_NED})
@@ -56,37 +60,72 @@ _KIND = {"target_estimate": "estimate"}
 
 
 class Rows:
-    """Rows of ``width`` floats, each stamped with a log time (ns) and an arrival index."""
+    """Rows of ``width`` numbers (float64, or float32 with ``typecode="f"``), each stamped
+    with a log time (ns), kept in arrival order."""
 
-    __slots__ = ("seq", "t_ns", "vals", "width")
+    __slots__ = ("t_ns", "vals", "width")
 
-    def __init__(self, width: int) -> None:
+    def __init__(self, width: int, typecode: str = "d") -> None:
         self.width = width
         self.t_ns = array("q")
-        self.seq = array("q")
-        self.vals = array("d")
+        self.vals: array[float] = array(typecode)
 
     def __len__(self) -> int:
         return len(self.t_ns)
 
-    def add(self, t_ns: int, seq: int, values: Iterable[float]) -> None:
+    def add(self, t_ns: int, values: Iterable[float]) -> None:
         self.vals.extend(values)
         self.t_ns.append(t_ns)
-        self.seq.append(seq)
 
-    def ordered(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-        """(log times (K,), values (K, width)) sorted by log time, then arrival."""
-        t = np.frombuffer(self.t_ns, dtype=np.int64) if len(self) else np.zeros(0, np.int64)
-        seq = np.frombuffer(self.seq, dtype=np.int64) if len(self) else np.zeros(0, np.int64)
-        v = np.frombuffer(self.vals, dtype=np.float64) if len(self) else np.zeros(0)
-        order = np.lexsort((seq, t))
-        return t[order], v.reshape(-1, self.width)[order]
+    def ordered(self) -> tuple[NDArray[np.int64], NDArray[Any]]:
+        """(log times (K,), values (K, width)) sorted by log time, stable: equal times keep
+        their arrival order."""
+        dtype = np.float32 if self.vals.typecode == "f" else np.float64
+        if not len(self):
+            return np.zeros(0, np.int64), np.zeros((0, self.width), dtype)
+        t = np.frombuffer(self.t_ns, dtype=np.int64)
+        v = np.frombuffer(self.vals, dtype=dtype).reshape(-1, self.width)
+        order = np.argsort(t, kind="stable")
+        return t[order], v[order]
+
+
+class Stamped:
+    """Rows of one float64 time and ``width`` float32 numbers, in arrival order (the
+    latency's sends and reports: their order does not matter, their float32 values are
+    what is compared)."""
+
+    __slots__ = ("t_s", "vals", "width")
+
+    def __init__(self, width: int) -> None:
+        self.width = width
+        self.t_s = array("d")
+        self.vals = array("f")
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def add(self, t_s: float, values: Iterable[float]) -> None:
+        self.vals.extend(values)
+        self.t_s.append(t_s)
+
+    def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
+        """(times (K,), values (K, width))."""
+        t = np.frombuffer(self.t_s, dtype=np.float64) if len(self) else np.zeros(0)
+        v = np.frombuffer(self.vals, dtype=np.float32) if len(self) else np.zeros(0, np.float32)
+        return t, v.reshape(-1, self.width)
 
 
 def _rows(table: dict[int, Rows], sysid: int, width: int) -> Rows:
     rows = table.get(sysid)
     if rows is None:
         rows = table[sysid] = Rows(width)
+    return rows
+
+
+def _stamped(table: dict[int, Stamped], sysid: int) -> Stamped:
+    rows = table.get(sysid)
+    if rows is None:
+        rows = table[sysid] = Stamped(3)
     return rows
 
 
@@ -104,16 +143,16 @@ class LogSeries:
     truth: Rows = field(default_factory=lambda: Rows(4))
     estimates: dict[int, Rows] = field(default_factory=dict)
     ranges: Rows = field(default_factory=lambda: Rows(6))
-    setpoints: dict[int, Rows] = field(default_factory=dict)
-    reports: dict[int, Rows] = field(default_factory=dict)
+    setpoints: dict[int, Stamped] = field(default_factory=dict)
+    reports: dict[int, Stamped] = field(default_factory=dict)
     guidance_ns: dict[int, tuple[int, int]] = field(default_factory=dict)
     guidance_t_s: dict[int, tuple[float, float]] = field(default_factory=dict)
     codecs: dict[int, MavlinkCodec] = field(default_factory=dict)
     messages: int = 0
 
-    # -- one handler per kind: (message, sysid, arrival index) ----------------------------
+    # -- one handler per kind: (message, sysid) -------------------------------------------
 
-    def _state(self, m: LogMessage, sysid: int, seq: int) -> None:
+    def _state(self, m: LogMessage, sysid: int) -> None:
         d = m.data
         try:
             row = (
@@ -126,9 +165,9 @@ class LogSeries:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise bad_message(m, exc) from exc
-        _rows(self.states, sysid, 6).add(m.log_time_ns, seq, row)
+        _rows(self.states, sysid, 6).add(m.log_time_ns, row)
 
-    def _truth(self, m: LogMessage, sysid: int, seq: int) -> None:
+    def _truth(self, m: LogMessage, sysid: int) -> None:
         d = m.data
         try:
             row = (
@@ -139,9 +178,9 @@ class LogSeries:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise bad_message(m, exc) from exc
-        self.truth.add(m.log_time_ns, seq, row)
+        self.truth.add(m.log_time_ns, row)
 
-    def _estimate(self, m: LogMessage, sysid: int, seq: int) -> None:
+    def _estimate(self, m: LogMessage, sysid: int) -> None:
         d = m.data
         try:
             cov = [float(v) for v in d["cov_ne_m2"]]
@@ -156,18 +195,18 @@ class LogSeries:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise bad_message(m, exc) from exc
-        _rows(self.estimates, sysid, 8).add(m.log_time_ns, seq, row)
+        _rows(self.estimates, sysid, 8).add(m.log_time_ns, row)
 
-    def _range(self, m: LogMessage, sysid: int, seq: int) -> None:
+    def _range(self, m: LogMessage, sysid: int) -> None:
         d = m.data
         try:
             n, e, down = float(d["north_m"]), float(d["east_m"]), float(d["down_m"])
             r, var = float(d["range_m"]), float(d["variance_m2"])
         except (KeyError, TypeError, ValueError) as exc:
             raise bad_message(m, exc) from exc
-        self.ranges.add(m.log_time_ns, seq, (float(sysid), n, e, down, r, var))
+        self.ranges.add(m.log_time_ns, (float(sysid), n, e, down, r, var))
 
-    def _guidance(self, m: LogMessage, sysid: int, seq: int) -> None:
+    def _guidance(self, m: LogMessage, sysid: int) -> None:
         t_ns = m.log_time_ns
         lo, hi = self.guidance_ns.get(sysid, (t_ns, t_ns))
         self.guidance_ns[sysid] = (min(lo, t_ns), max(hi, t_ns))
@@ -175,20 +214,16 @@ class LogSeries:
         lo_s, hi_s = self.guidance_t_s.get(sysid, (t, t))
         self.guidance_t_s[sysid] = (min(lo_s, t), max(hi_s, t))
 
-    def _setpoint(self, m: LogMessage, sysid: int, seq: int) -> None:
+    def _setpoint(self, m: LogMessage, sysid: int) -> None:
         d = m.data
         try:
-            row = (
-                float(d["t_s"]),
-                _f32(d["vn_m_s"]),
-                _f32(d["ve_m_s"]),
-                _f32(d["vd_m_s"]),
-            )
-        except (KeyError, TypeError, ValueError, struct.error) as exc:
+            t = float(d["t_s"])
+            vel = (_f32(d["vn_m_s"]), _f32(d["ve_m_s"]), _f32(d["vd_m_s"]))
+        except (KeyError, TypeError, ValueError, OverflowError, struct.error) as exc:
             raise bad_message(m, exc) from exc
-        _rows(self.setpoints, sysid, 4).add(m.log_time_ns, seq, row)
+        _stamped(self.setpoints, sysid).add(t, vel)
 
-    def _mavlink(self, m: LogMessage, sysid: int, seq: int) -> None:
+    def _mavlink(self, m: LogMessage, sysid: int) -> None:
         d = m.data
         if d.get("direction") != "in":
             return
@@ -202,8 +237,8 @@ class LogSeries:
         for msg in codec.parse_buffer(raw, wanted=_WANTED):
             if msg.get_msgId() != MSGID_POSITION_TARGET_LOCAL_NED or msg.get_srcSystem() != sysid:
                 continue
-            row = (msg.time_boot_ms / 1000.0, float(msg.vx), float(msg.vy), float(msg.vz))
-            _rows(self.reports, sysid, 4).add(m.log_time_ns, seq, row)
+            vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+            _stamped(self.reports, sysid).add(msg.time_boot_ms / 1000.0, vel)
 
     @staticmethod
     def _t_s(m: LogMessage) -> float:
@@ -214,7 +249,7 @@ class LogSeries:
 
     def handler(
         self, topic: str, kinds: Collection[str]
-    ) -> tuple[Callable[[LogMessage, int, int], None], int] | None:
+    ) -> tuple[Callable[[LogMessage, int], None], int] | None:
         """(handler, sysid) for a topic analysis reads, None for one it skips."""
         if topic == TRUTH_TOPIC:
             return (self._truth, 0) if "truth" in kinds else None
@@ -235,15 +270,16 @@ def reads(topic: str, kinds: Collection[str] = ALL_KINDS) -> bool:
 def collect(messages: Iterable[LogMessage], kinds: Collection[str] = ALL_KINDS) -> LogSeries:
     """The series of ``kinds`` (default all) from ``messages``, in any order."""
     series = LogSeries()
-    handlers: dict[str, tuple[Callable[[LogMessage, int, int], None], int] | None] = {}
-    seq = -1
-    for seq, m in enumerate(messages):
+    handlers: dict[str, tuple[Callable[[LogMessage, int], None], int] | None] = {}
+    count = 0
+    for m in messages:
+        count += 1
         topic = m.topic
         try:
             h = handlers[topic]
         except KeyError:
             h = handlers[topic] = series.handler(topic, kinds)
         if h is not None:
-            h[0](m, h[1], seq)
-    series.messages = seq + 1
+            h[0](m, h[1])
+    series.messages = count
     return series
