@@ -231,12 +231,15 @@ def run_child(argv: Sequence[str], pythonpath: Path) -> Run:
 
 
 CLI = ["-m", "bridge.flightlog.cli"]
-IMPORTS = ["-c", "import bridge.flightlog.cli, bridge.flightlog.merge, bridge.flightlog.analysis, "
-           "bridge.flightlog.latency, bridge.flightlog.plot"]  # fmt: skip
+# What each command imports before it reads anything: its RSS floor.
+IMPORTS = {
+    "merge": "import bridge.flightlog.cli, bridge.flightlog.merge",
+    "analyze": "import bridge.flightlog.cli, bridge.flightlog.analysis, bridge.flightlog.latency",
+}
 
 
 def _report(label: str, r: Run) -> None:
-    print(f"  {label:<22} wall {r.wall_s:7.1f} s  cpu {r.cpu_s:7.1f} s  "
+    print(f"  {label:<24} wall {r.wall_s:7.1f} s  cpu {r.cpu_s:7.1f} s  "
           f"peak RSS {r.max_rss_mb:7.1f} MB")  # fmt: skip
 
 
@@ -283,8 +286,8 @@ def main() -> None:
         print(f"files: {len(inputs)} inputs, {sum(sizes) / 2**20:.1f} MiB "
               f"({sizes[0] / 2**20:.1f} MiB per vehicle, "
               f"{sizes[0] / (args.minutes * 60) / 1024:.1f} KiB per vehicle-second)")  # fmt: skip
-        base = run_child(IMPORTS, REPO)
-        _report("imports only", base)
+        for command, code in IMPORTS.items():
+            _report(f"{command} imports only", run_child(["-c", code], REPO))
         merged: dict[str, str] = {}
         analyses: dict[str, Any] = {}
         for label, root in _sources(args.before, tmp):
