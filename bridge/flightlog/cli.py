@@ -161,11 +161,21 @@ def _fmt_value(v: Any) -> str:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from bridge.flightlog.reader import read_log
+    from bridge.flightlog.stream import LogReader
 
-    log = read_log(args.file)
-    counts = log.counts()
-    duration = log.duration_s()
+    # One streaming pass: counts and the time span, not the messages.
+    reader = LogReader(args.file)
+    seen: dict[str, int] = {}
+    first: int | None = None
+    last: int | None = None
+    for m in reader.messages():
+        seen[m.topic] = seen.get(m.topic, 0) + 1
+        t_ns = m.log_time_ns
+        first = t_ns if first is None or t_ns < first else first
+        last = t_ns if last is None or t_ns > last else last
+    log = reader.info
+    counts = dict.fromkeys(log.channels, 0) | seen
+    duration = (last - first) / 1e9 if first is not None and last is not None else 0.0
     start = log.start_unix_ns
     extra = {name: values for name, values in log.metadata if name != "mission"}
     info: dict[str, Any] = {
@@ -174,7 +184,7 @@ def cmd_info(args: argparse.Namespace) -> int:
         "stop_reason": log.stop_reason,
         "start_utc": dt.datetime.fromtimestamp(start / 1e9, dt.UTC).isoformat(),
         "duration_s": duration,
-        "messages": len(log.messages),
+        "messages": log.messages,
         "topics": {
             t: {"type": log.channels[t].schema_name, "count": c} for t, c in sorted(counts.items())
         },
@@ -188,7 +198,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"file       {args.file}{cut}")
     print(f"start      {info['start_utc']}")
     print(f"duration   {duration:.3f} s")
-    print(f"messages   {len(log.messages)}")
+    print(f"messages   {log.messages}")
     print("mission")
     for k, v in sorted(log.mission.items()):
         print(f"  {k:<22} {_fmt_value(v)}")

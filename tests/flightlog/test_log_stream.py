@@ -4,6 +4,7 @@ message and byte for byte, on out-of-order and cut-short files."""
 from __future__ import annotations
 
 import io
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
@@ -118,3 +119,19 @@ def test_the_merge_chunk_builder_writes_the_library_bytes() -> None:
     assert summary is not None and summary.statistics is not None
     assert summary.statistics.chunk_count >= 2
     assert write(_writer) == library
+
+
+def test_info_streams_and_reports_what_the_whole_log_says(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from bridge.flightlog.cli import main
+
+    for path in _flights(tmp_path)[1:]:  # out of order, and cut short
+        whole = read_log(path)
+        assert main(["info", str(path), "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["messages"] == len(whole.messages)
+        assert out["duration_s"] == whole.duration_s()
+        assert out["truncated"] == whole.truncated and out["stop_reason"] == whole.stop_reason
+        assert {t: v["count"] for t, v in out["topics"].items()} == whole.counts()
+        assert out["mission"] == whole.mission
