@@ -169,13 +169,15 @@ def ranges_from_series(series: LogSeries, start_unix_ns: int) -> RangeSet:
     same[0] = False
     keep = np.ones(t_ns.size, dtype=bool)
     keep[order[same]] = False
-    a = np.column_stack([(t_ns[keep] - start_unix_ns) / 1e9, v[keep, 1:]]).reshape(-1, 6)
-    a = a[np.argsort(a[:, 0], kind="stable")]
+    if not keep.all():
+        t_ns, v = t_ns[keep], v[keep]
+    # Already in time order: no second sort, and no table beside the columns (a long
+    # flight has ~300 000 ranges an hour).
     return RangeSet(
-        t_s=np.ascontiguousarray(a[:, 0]),
-        vehicle_ned_m=np.ascontiguousarray(a[:, 1:4]),
-        range_m=np.ascontiguousarray(a[:, 4]),
-        variance_m2=np.ascontiguousarray(a[:, 5]),
+        t_s=np.asarray((t_ns - start_unix_ns) / 1e9, dtype=np.float64),
+        vehicle_ned_m=np.ascontiguousarray(v[:, 1:4]),
+        range_m=np.ascontiguousarray(v[:, 4]),
+        variance_m2=np.ascontiguousarray(v[:, 5]),
     )
 
 
