@@ -254,6 +254,7 @@ class LogReader:
     def __init__(self, source: Source) -> None:
         self.source = source
         self.name = str(source) if isinstance(source, (str, Path)) else "<bytes>"
+        self._origin: int | None = None  # where a stream's passes start
         if not isinstance(source, (str, Path, bytes, bytearray)):
             self.name = "<stream>"
             self._origin = source.tell() if source.seekable() else None
@@ -317,9 +318,11 @@ class LogReader:
             nxt = t if nxt is None else min(nxt, t)
         held: list[LogMessage] = []
         for g, group in enumerate(self._pass(build=True)):
+            if g == len(later):
+                break  # no further than the scan read (a file being written may have grown)
             held.extend(group)
             held.sort(key=_log_time)  # stable: what was held comes first on ties
-            bound = later[g] if g < len(later) else None
+            bound = later[g]
             if bound is None:
                 continue
             k = bisect_right(held, bound, key=_log_time)

@@ -135,3 +135,18 @@ def test_info_streams_and_reports_what_the_whole_log_says(
         assert out["truncated"] == whole.truncated and out["stop_reason"] == whole.stop_reason
         assert {t: v["count"] for t, v in out["topics"].items()} == whole.counts()
         assert out["mission"] == whole.mission
+
+
+def test_time_ordered_reads_no_further_than_its_scan(tmp_path: Path) -> None:
+    """A file still being written may grow between the scan and the second pass; the
+    messages handed on are those the scan counted (merge wrote their channels)."""
+    path = _flights(tmp_path)[0]
+    data = path.read_bytes()
+    grown = tmp_path / "grown.mcap"
+    grown.write_bytes(data[: len(data) // 2])
+    reader = LogReader(grown)
+    scanned = reader.scan()
+    assert scanned.truncated
+    grown.write_bytes(data)  # the writer went on
+    assert sum(1 for _ in reader.time_ordered()) == scanned.messages
+    assert scanned.messages < len(read_log(path).messages)
