@@ -69,6 +69,8 @@ VELOCITY_PRIOR_SIGMA_KEY = "target_velocity_prior_sigma_m_s"
 _CONSTANT_VELOCITY_TOL = 1e-6
 # A 2x2 information matrix with cond above this is treated as singular (no bound).
 _SINGULAR_COND = 1e12
+# Measurements per block of the fixed-target bound (~0.5 MB an array).
+_BOUND_BLOCK = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -198,12 +200,26 @@ def fixed_target_bound(
     ranges: RangeSet, truth: TruthTrack, cfg: MissionConfig, prior_sigma_m: float | None
 ) -> tuple[Array, Array]:
     """(t (M,), bound (M,)): sqrt(trace((J_0 + sum_{i<=k} F_i)^-1)) after each measurement
-    k, F_i at the truth at t_i; J_0 = I / sigma^2 (0 without a prior). NaN: singular."""
-    fim = slant_fim(ranges.vehicle_ned_m[:, None, :], truth.at(ranges.t_s), cfg)[:, 0]
-    info = np.cumsum(fim, axis=0)
-    if prior_sigma_m is not None:
-        info = info + np.eye(2) / prior_sigma_m**2
-    return ranges.t_s, _bound_2x2_m(info)
+    k, F_i at the truth at t_i; J_0 = I / sigma^2 (0 without a prior). NaN: singular.
+
+    Computed in blocks of ``_BOUND_BLOCK`` measurements, the running sum carried from one
+    to the next (the same additions in the same order as one cumulative sum), so its
+    arrays stay a few MB however long the flight."""
+    t = ranges.t_s
+    out = np.empty(t.size)
+    carry: Array | None = None
+    for lo in range(0, t.size, _BOUND_BLOCK):
+        hi = min(lo + _BOUND_BLOCK, t.size)
+        fim = slant_fim(ranges.vehicle_ned_m[lo:hi, None, :], truth.at(t[lo:hi]), cfg)[:, 0]
+        if carry is None:
+            info = np.cumsum(fim, axis=0)
+        else:
+            info = np.cumsum(np.concatenate([carry, fim]), axis=0)[1:]
+        carry = info[-1:]
+        if prior_sigma_m is not None:
+            info = info + np.eye(2) / prior_sigma_m**2
+        out[lo:hi] = _bound_2x2_m(info)
+    return t, out
 
 
 def moving_target_bound(

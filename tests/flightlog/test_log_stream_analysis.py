@@ -134,3 +134,22 @@ def test_analyze_cli_prints_the_in_memory_results(
     assert out["command_latency"] == overall.as_dict()
     assert out["samples"] == a.t_s.size and out["vehicles"] == [1, 2, 3]
     assert out["eta_d"] == a.metrics["eta_d"] and out["pcrlb_m"] == a.metrics["pcrlb_m"]
+
+
+def test_the_bound_in_blocks_is_the_bound_in_one(
+    flight: list[Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The fixed-target bound is summed in blocks (memory); the same additions in the same
+    order as one cumulative sum, so the same numbers to the bit."""
+    from bridge.flightlog import estimates
+
+    merged = tmp_path / "flight.mcap"
+    merge(flight, merged)
+    whole = read_log(merged)
+    one = analyze_log(whole).tracking
+    monkeypatch.setattr(estimates, "_BOUND_BLOCK", 97)
+    blocks = analyze_log(whole).tracking
+    assert one is not None and blocks is not None
+    assert one.ranges.t_s.size > 9 * 97  # many blocks
+    assert np.array_equal(one.pcrlb_m, blocks.pcrlb_m, equal_nan=True)
+    assert np.isfinite(one.pcrlb_m[-1])
