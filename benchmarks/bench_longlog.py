@@ -213,12 +213,35 @@ class Run:
     stdout: str
 
 
-def run_child(argv: Sequence[str], pythonpath: Path) -> Run:
-    """Run ``python argv...`` in a fresh interpreter; its own rusage via os.wait4."""
-    env = dict(os.environ, PYTHONPATH=str(pythonpath))
+# Each child runs through this launcher, which writes the peak RSS of its own process
+# image (VmHWM) at exit: ru_maxrss of a child on Linux also counts what the benchmark
+# itself held when it forked.
+LAUNCHER = """
+import atexit, os, runpy, sys
+def _peak():
+    with open("/proc/self/status") as fh:
+        hwm = next(line.split()[1] for line in fh if line.startswith("VmHWM:"))
+    with open(os.environ["BENCH_PEAK_FILE"], "w") as out:
+        out.write(hwm)
+atexit.register(_peak)
+if sys.argv[1] == "-c":
+    exec(sys.argv[2])
+else:  # argv[0] becomes the module's path, the rest its arguments
+    runpy.run_module("bridge.flightlog.cli", run_name="__main__", alter_sys=True)
+"""
+
+
+def run_child(argv: Sequence[str], pythonpath: Path, cwd: Path) -> Run:
+    """Run ``argv`` (``-c CODE`` or nf-log's arguments) in a fresh interpreter with the
+    code under ``pythonpath``; CPU time from its rusage (os.wait4), peak RSS its VmHWM.
+    ``cwd`` must not hold a ``bridge`` package (it comes first on the path)."""
+    peak_file = cwd / "peak_kib"
+    env = dict(os.environ, PYTHONPATH=str(pythonpath), BENCH_PEAK_FILE=str(peak_file))
     with tempfile.TemporaryFile() as out:
         t0 = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, *argv], stdout=out, env=env)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", LAUNCHER, *argv], stdout=out, env=env, cwd=cwd
+        )
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
         proc.returncode = os.waitstatus_to_exitcode(status)
@@ -226,11 +249,10 @@ def run_child(argv: Sequence[str], pythonpath: Path) -> Run:
         text = out.read().decode()
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(argv)}: exit status {proc.returncode}")
-    # ru_maxrss is in KiB on Linux
-    return Run(wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, text)
+    peak_kib = int(peak_file.read_text())
+    return Run(wall, usage.ru_utime + usage.ru_stime, peak_kib / 1024.0, text)
 
 
-CLI = ["-m", "bridge.flightlog.cli"]
 # What each command imports before it reads anything: its RSS floor.
 IMPORTS = {
     "merge": "import bridge.flightlog.cli, bridge.flightlog.merge",
@@ -270,35 +292,43 @@ def main() -> None:
     p.add_argument("--n", type=int, default=8, help="vehicles")
     p.add_argument("--before", metavar="REF", help="also run the code of this git revision")
     p.add_argument("--keep", type=Path, metavar="DIR", help="write the logs here and keep them")
+    p.add_argument(
+        "--reuse", type=Path, metavar="DIR", help="measure the logs a --keep run left in DIR"
+    )
     args = p.parse_args()
     print(f"setup: {args.n} vehicles x {args.minutes:g} min simulated, python "
           f"{platform.python_version()}, {os.cpu_count()} cpus, nice {os.nice(0)}")  # fmt: skip
     print("load average at start: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        work = args.keep if args.keep is not None else tmp
+        work = args.reuse or args.keep or tmp
         work.mkdir(parents=True, exist_ok=True)
-        t0, c0 = time.perf_counter(), time.process_time()
-        inputs = write_flight(work, args.n, args.minutes)
-        print(f"generate: {time.perf_counter() - t0:.0f} s wall, "
-              f"{time.process_time() - c0:.0f} s cpu")  # fmt: skip
+        if args.reuse is not None:
+            inputs = [work / f"v{i + 1}.mcap" for i in range(args.n)] + [work / "harness.mcap"]
+            print(f"reusing the logs in {work}")
+        else:
+            t0, c0 = time.perf_counter(), time.process_time()
+            inputs = write_flight(work, args.n, args.minutes)
+            print(f"generate: {time.perf_counter() - t0:.0f} s wall, "
+                  f"{time.process_time() - c0:.0f} s cpu")  # fmt: skip
         sizes = [pth.stat().st_size for pth in inputs]
         print(f"files: {len(inputs)} inputs, {sum(sizes) / 2**20:.1f} MiB "
               f"({sizes[0] / 2**20:.1f} MiB per vehicle, "
               f"{sizes[0] / (args.minutes * 60) / 1024:.1f} KiB per vehicle-second)")  # fmt: skip
         for command, code in IMPORTS.items():
-            _report(f"{command} imports only", run_child(["-c", code], REPO))
+            _report(f"{command} imports only", run_child(["-c", code], REPO, tmp))
         merged: dict[str, str] = {}
         analyses: dict[str, Any] = {}
         for label, root in _sources(args.before, tmp):
             out = work / f"flight_{len(merged)}.mcap"
-            print(label)
-            r = run_child([*CLI, "merge", *map(str, inputs), "--out", str(out)], root)
+            where = "import bridge.flightlog.merge as m; print(m.__file__)"
+            print(f"{label}: {run_child(['-c', where], root, tmp).stdout.strip()}")
+            r = run_child(["merge", *map(str, inputs), "--out", str(out)], root, tmp)
             _report("merge", r)
             print(f"    {r.stdout.strip()}, {out.stat().st_size / 2**20:.1f} MiB")
             merged[label] = _sha256(out)
             flight = work / "flight_0.mcap"  # both analyse the same file
-            r = run_child([*CLI, "analyze", str(flight), "--json"], root)
+            r = run_child(["analyze", str(flight), "--json"], root, tmp)
             _report("analyze --json", r)
             analyses[label] = json.loads(r.stdout)
         first = next(iter(analyses.values()))
