@@ -32,13 +32,13 @@ import json
 import logging
 import os
 import struct
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, Protocol
 
 from mcap._chunk_builder import ChunkBuilder
 from mcap.opcode import Opcode
-from mcap.records import Message, MessageIndex
+from mcap.records import Message, MessageIndex, Statistics
 from mcap.writer import CompressionType, Writer
 
 from bridge.flightlog.errors import LogFormatError, TopicTypeError
@@ -62,28 +62,58 @@ class _ChunkBuilder(ChunkBuilder):
     third of its cost; a long merge writes millions of messages."""
 
     def add_message(self, message: Message) -> None:
-        t, cid, data = message.log_time, message.channel_id, message.data
+        self.add(message.channel_id, message.log_time, message.data, message.publish_time,
+                 message.sequence)  # fmt: skip
+
+    def add(self, cid: int, t: int, data: bytes, publish_time: int, sequence: int) -> None:
         self.message_start_time = t if self.num_messages == 0 else min(self.message_start_time, t)
         self.message_end_time = max(self.message_end_time, t)
         index = self.message_indices.get(cid)
         if index is None:
             index = self.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
-        index.records.append((t, self.record_writer.count))
+        records = self.record_writer
+        index.records.append((t, records.count))
         self.num_messages += 1
-        head = _MESSAGE_RECORD.pack(
-            Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), cid, message.sequence, t,
-            message.publish_time,
-        )  # fmt: skip
-        self.record_writer.write(head)
-        self.record_writer.write(data)
+        size = _MESSAGE_FIELDS + len(data)
+        head = _MESSAGE_RECORD.pack(Opcode.MESSAGE, size, cid, sequence, t, publish_time)
+        records.write(head + data)
+
+
+class _MergeWriter(Writer):
+    """The library's writer with :class:`_ChunkBuilder` and an ``add_message`` that does
+    what the library's does (statistics, the chunk, closing a full one) without building
+    a ``Message`` per call. Written against mcap 1.x's private names, and tested to write
+    the library's bytes."""
+
+    def __init__(self, stream: IO[bytes]) -> None:
+        super().__init__(stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+        self._builder = _ChunkBuilder()
+        self._Writer__chunk_builder = self._builder
+        # mcap 1.x's private names (mypy does not see name-mangled attributes)
+        self._stats: Statistics = self._Writer__statistics  # type: ignore[attr-defined]
+        self._limit: int = self._Writer__chunk_size  # type: ignore[attr-defined]
+        self._finalize: Callable[[], None] = self._Writer__finalize_chunk  # type: ignore[attr-defined]
+
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+    ) -> None:
+        stats = self._stats
+        if stats.message_count == 0:
+            stats.message_start_time = log_time
+        else:
+            stats.message_start_time = min(log_time, stats.message_start_time)
+        stats.message_end_time = max(log_time, stats.message_end_time)
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        builder = self._builder
+        builder.add(channel_id, log_time, data, publish_time, sequence)
+        if builder.count > self._limit:
+            self._finalize()
 
 
 def _writer(stream: IO[bytes]) -> Writer:
-    """The merge's writer: zstd chunks of up to 1 MiB, with :class:`_ChunkBuilder`."""
-    writer = Writer(stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
-    if getattr(writer, "_Writer__chunk_builder", None) is not None:  # the library's own
-        writer._Writer__chunk_builder = _ChunkBuilder()  # type: ignore[attr-defined]
-    return writer
+    """The merge's writer: zstd chunks of up to 1 MiB, written fast (:class:`_MergeWriter`)."""
+    return _MergeWriter(stream)
 
 
 class _Input(Protocol):

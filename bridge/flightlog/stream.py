@@ -157,6 +157,7 @@ def _read_chunk(
     try:
         buf = _chunk_payload(chunk)
         off, end_all = 0, len(buf)
+        channels = state.channels
         while off + _RECORD_HEAD.size <= end_all:
             opcode, length = _RECORD_HEAD.unpack_from(buf, off)
             body = off + _RECORD_HEAD.size
@@ -165,7 +166,8 @@ def _read_chunk(
                 raise LogFormatError("record overruns its chunk")
             if opcode == Opcode.MESSAGE:
                 channel_id, _, t, _ = _MESSAGE_HEAD.unpack_from(buf, body)
-                topic, schema_name, encoding, keep = state.channel(channel_id)
+                ch = channels.get(channel_id)
+                topic, schema_name, encoding, keep = ch or state.channel(channel_id)
                 if out is not None and keep:
                     raw = buf[body + _MESSAGE_HEAD.size : end]
                     out.append(LogMessage(topic, schema_name, t, raw, encoding))
