@@ -112,8 +112,12 @@ class _MergeWriter(Writer):
 
 
 def _writer(stream: IO[bytes]) -> Writer:
-    """The merge's writer: zstd chunks of up to 1 MiB, written fast (:class:`_MergeWriter`)."""
-    return _MergeWriter(stream)
+    """The merge's writer: zstd chunks of up to 1 MiB, written fast (:class:`_MergeWriter`),
+    or by the library's own writer (the same bytes, slower) if its private names changed."""
+    try:
+        return _MergeWriter(stream)
+    except AttributeError:
+        return Writer(stream, chunk_size=1 << 20, compression=CompressionType.ZSTD)
 
 
 class _Input(Protocol):

@@ -150,3 +150,25 @@ def test_time_ordered_reads_no_further_than_its_scan(tmp_path: Path) -> None:
     grown.write_bytes(data)  # the writer went on
     assert sum(1 for _ in reader.time_ordered()) == scanned.messages
     assert scanned.messages < len(read_log(path).messages)
+
+
+def test_merge_falls_back_to_the_library_writer(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """If the library's private names change, merge writes with the library's own writer:
+    the same file, only slower."""
+    from bridge.flightlog import merge as merge_module
+
+    inputs = _flights(tmp_path)
+    fast = tmp_path / "fast.mcap"
+    merge(inputs, fast)
+
+    class Renamed:
+        def __init__(self, stream: IO[bytes]) -> None:
+            raise AttributeError("_Writer__statistics")
+
+    monkeypatch.setattr(merge_module, "_MergeWriter", Renamed)
+    assert type(merge_module._writer(io.BytesIO())).__name__ == "Writer"
+    plain = tmp_path / "plain.mcap"
+    merge(inputs, plain)
+    assert plain.read_bytes() != b"" and plain.read_bytes() == fast.read_bytes()
