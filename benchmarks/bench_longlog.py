@@ -1,7 +1,7 @@
 """Benchmark: merge and analyse a long flight log (default 1 hour, 8 vehicles) in bounded memory.
 
     nice -n 19 .venv/bin/python benchmarks/bench_longlog.py [--minutes 60] [--n 8]
-        [--before REF] [--keep DIR]
+        [--before REF] [--keep DIR | --reuse DIR]
 
 1. Generates the per-vehicle files as a flight writes them: one real ``FlightLogWriter``
    per vehicle (as ``nf-bridge --log``) plus the harness's journal, on the topics a bridge
@@ -15,8 +15,9 @@
    out. The journal holds the fixed ground truth at 1 Hz. Bridges' clocks are offset
    from each other by a fraction of a step (they sample at their own instants).
 2. Runs ``nf-log merge`` and ``nf-log analyze --json`` each in a fresh interpreter and
-   reports wall time, CPU time (user + system) and peak RSS of that child
-   (``os.wait4``), and the RSS of an interpreter that only imports what they import.
+   reports wall time, CPU time (user + system, ``os.wait4``) and peak RSS (the child's
+   VmHWM) of that child, and the same of an interpreter that only imports what each
+   command imports.
 3. With ``--before REF``, runs the same two commands on the code of git revision REF
    (``git archive``) too, and checks that both merges wrote the same bytes and both
    analyses printed the same JSON.
