@@ -498,6 +498,7 @@ class Daemon:
                 our_mode=self.machine.confirmed_mode if not self.ending else None,
                 armed_by_us=self.armed_by_us,
                 failsafe_mode=ap.hold_mode if ap is not None else "",
+                offboard_loss_mode=ap.offboard_loss_mode if ap is not None else None,
                 stalled_at_s=self.stalled_at_s,
                 stall_s=self.stall_s,
                 link_rx_at_s=self.rx_at_s,

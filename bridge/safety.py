@@ -76,6 +76,8 @@ class SafetyInputs:
     failsafe_mode: str
     #: when the daemon's own last stall (nothing sent meanwhile) ended; None if never
     stalled_at_s: float | None = None
+    #: the mode the firmware switches to by itself when setpoints stop (None: none)
+    offboard_loss_mode: str | None = None
     #: how long that stall was (daemon clock s)
     stall_s: float = 0.0
     #: the last valid message of any type from the autopilot's system (None: only
@@ -117,7 +119,8 @@ class SafetyMonitor:
         if (
             not self._link_lost
             and x.our_mode is not None
-            and x.mode == x.failsafe_mode
+            and x.offboard_loss_mode is not None
+            and x.mode == x.offboard_loss_mode
             and x.mode != x.our_mode
             and x.stalled_at_s is not None
             and 0.0 <= now_s - x.stalled_at_s <= self.limits.link_timeout_s

@@ -167,6 +167,9 @@ class Autopilot:
     accepted_frames: frozenset[int]
     #: type_mask the bridge sends for a velocity + yaw setpoint.
     velocity_type_mask: int
+    #: the mode the firmware itself switches to when setpoints stop, if it is one the
+    #: bridge may resume from; None: the firmware changes no mode then
+    offboard_loss_mode: str | None
     #: seconds without a setpoint before the firmware reacts (param name, default)
     setpoint_timeout_param: str
     setpoint_timeout_default_s: float
@@ -274,6 +277,8 @@ class Px4(Autopilot):
     )
     offboard_mode: str = "OFFBOARD"
     hold_mode: str = "AUTO.LOITER"
+    # COM_OBL_RC_ACT = 5 (hold); its default, 0, is POSCTL, which a pilot may choose too
+    offboard_loss_mode: str | None = "AUTO.LOITER"
     land_mode: str = "AUTO.LAND"
     takeoff_mode: str | None = "AUTO.TAKEOFF"
     rtl_mode: str = "AUTO.RTL"
@@ -337,6 +342,9 @@ class ArduPilotCopter(Autopilot):
     )
     offboard_mode: str = "GUIDED"
     hold_mode: str = "LOITER"
+    # GUID_TIMEOUT stops the vehicle and leaves it in GUIDED (real ArduCopter 4.7 SITL):
+    # a LOITER is somebody's choice, never the firmware's answer to our silence
+    offboard_loss_mode: str | None = None
     land_mode: str = "LAND"
     takeoff_mode: str | None = None  # takeoff happens in GUIDED
     rtl_mode: str = "RTL"

@@ -26,6 +26,7 @@ BASE = SafetyInputs(
     our_mode="OFFBOARD",
     armed_by_us=True,
     failsafe_mode="AUTO.LOITER",
+    offboard_loss_mode="AUTO.LOITER",  # PX4's, with COM_OBL_RC_ACT = 5
 )
 
 
@@ -135,6 +136,18 @@ def test_other_mode_changes_stay_takeovers(mode: str, stalled_at_s: float | None
     m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
     x = replace(BASE, heartbeat_at_s=12.0, mode=mode, stalled_at_s=stalled_at_s, stall_s=1.5)
     assert m.evaluate(12.0, x) is Verdict.TAKEN_OVER
+
+
+def test_a_hold_after_our_stall_is_a_takeover_where_the_firmware_never_picks_it() -> None:
+    """ArduCopter answers missing setpoints with GUID_TIMEOUT, staying GUIDED: a LOITER
+    right after our stall was a pilot's (seen on real ArduCopter SITL, where a takeover
+    0.3 s after a 2 s stall was taken for our own link loss)."""
+    m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
+    ardu = replace(BASE, mode="GUIDED", our_mode="GUIDED", failsafe_mode="LOITER",
+                   offboard_loss_mode=None)  # fmt: skip
+    x = replace(ardu, heartbeat_at_s=12.0, mode="LOITER", stalled_at_s=11.9, stall_s=2.1)
+    assert m.evaluate(12.0, x) is Verdict.TAKEN_OVER
+    assert "someone else has the vehicle" in m.events[-1]
 
 
 def test_lossy_link_with_positions_arriving_is_not_lost() -> None:
