@@ -110,7 +110,9 @@ class Daemon:
         self._extra: dict[str, Any] = {"vehicle": cfg.log_name}
         self.log = _Adapter(log, self._extra)
         self.spec = parse_url(cfg.connect)
-        self.link: UdpLink | TcpLink | SerialLink = open_link(self.spec, self._on_link_data)
+        self.link: UdpLink | TcpLink | SerialLink = open_link(
+            self.spec, self._on_link_data, self._on_link_batch
+        )
         self.dispatcher = Dispatcher(cfg.log_name)
         self._rx_codecs: dict[tuple[str, int], MavlinkCodec] = {}
         # Signing and the link lock (bridge/signing_io.py, docs/bridge.md "Signing").
@@ -169,6 +171,14 @@ class Daemon:
         self.stalls = 0
         self.stalled_at_s: float | None = None  # when the last stall ended (our clock)
         self.stall_s = 0.0
+        # When the tick loop is due to wake (wall clock): later than this by more than
+        # STALL_REPORT_S, and the process has stalled (judged before acting on input).
+        self._due_wall = math.inf
+        self._control_due = False  # an own position arrived in the batch being read
+        # After the kernel dropped autopilot datagrams, the mode is unknown until a
+        # HEARTBEAT queued after the backlog (UdpLink.drains reaches this): no setpoints.
+        self._fresh_heartbeat_at_drain: int | None = None
+        self._drops_told_at_s = -math.inf
         self.last_step: NFStep | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
         self._fatal: Outcome | None = None
@@ -247,6 +257,40 @@ class Daemon:
             if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == 1:
                 self.signing.heard_autopilot(msg, addr, self.spec.kind == "udpin")
 
+    def _on_link_batch(self, dropped: int) -> None:
+        """After everything one read brought: judge a stall, then one guidance step on the
+        newest own position. Never on a sample older than the rest of the backlog: after
+        a stall, the oldest datagrams come first, and acting on each in turn would command
+        from what was true before the stall (a mode the firmware has since left)."""
+        self._check_stall()
+        link = self.link
+        if dropped and self.sysid is not None and isinstance(link, UdpLink):
+            # Dropped while we stalled: the newest, so the mode we know may be stale.
+            now = self.now()
+            held = self.stalled_at_s is not None and now - self.stalled_at_s <= 1.0
+            if held:
+                self._fresh_heartbeat_at_drain = link.drains + (0 if link.drained else 1)
+            if now - self._drops_told_at_s >= 1.0:  # a flood: one line a second
+                self._drops_told_at_s = now
+                self.event(
+                    "warning",
+                    f"autopilot link: receive buffer full, {link.dropped} datagrams dropped "
+                    "by the kernel in all"
+                    + ("; no setpoints until a fresh HEARTBEAT" if held else ""),
+                )
+        if self._control_due:
+            self._control_due = False
+            self._control(self.now())
+
+    def _check_stall(self) -> None:
+        late_s = time.monotonic() - self._due_wall
+        if late_s > STALL_REPORT_S:
+            self._due_wall = math.inf  # this stall is reported once
+            # Nothing we send goes out meanwhile: worth knowing when a watchdog trips.
+            self.stalls += 1
+            self.stalled_at_s, self.stall_s = self.now(), late_s * self.time_rate()
+            self.event("warning", f"event loop stalled for {late_s:.2f} s wall (CPU?)")
+
     def _on_heartbeat(self, msg: Any) -> None:
         if msg.get_srcComponent() != 1 or msg.type in NON_VEHICLE_TYPES:
             return
@@ -269,6 +313,9 @@ class Daemon:
                 attempts=3,
             )
         self.hb_at_s = now
+        held = self._fresh_heartbeat_at_drain
+        if held is not None and isinstance(self.link, UdpLink) and self.link.drains >= held:
+            self._fresh_heartbeat_at_drain = None
         self.mav_autopilot = int(msg.autopilot)
         old = (self.base_mode, self.custom_mode)
         self.base_mode = int(msg.base_mode)
@@ -306,7 +353,7 @@ class Daemon:
                 lat_deg=lat, lon_deg=lon, alt_m=alt_m, mode=self.mode_name() or "",
                 armed=self.armed, phase=self.machine.phase.value,
             )  # fmt: skip
-        self._control(now)
+        self._control_due = True  # once the whole batch is read (_on_link_batch)
 
     def _on_ekf(self, msg: Any) -> None:
         self.ekf_flags = int(msg.flags)
@@ -435,6 +482,8 @@ class Daemon:
         if not self.commanding or kind is SetpointKind.NONE:
             law.reset()
             return None
+        if self._fresh_heartbeat_at_drain is not None:
+            return None  # the mode is not known afresh yet
         if kind is SetpointKind.ZERO or self.safety.verdict is Verdict.STALE or own is None:
             return law.hover(own, target)
         if kind is SetpointKind.CLIMB:
@@ -575,7 +624,8 @@ class Daemon:
                 if self.machine.phase is Phase.FAILED and self._fatal is None:
                     self._fatal = Outcome.STARTUP_FAILED
                     self._wake.set()
-            if now - self.last_sent_at_s >= resend_s and self.commanding:
+            fresh = self._fresh_heartbeat_at_drain is None
+            if now - self.last_sent_at_s >= resend_s and self.commanding and fresh:
                 kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
                 sp: tuple[NDArray[np.float64], float] | None = None
                 if kind is SetpointKind.GUIDANCE and self.safety.verdict is Verdict.OK:
@@ -589,16 +639,21 @@ class Daemon:
             if self.commanding:
                 wait_s = min(wait_s, self.last_sent_at_s + resend_s - self.now())
             wait_wall_s = max(wait_s, 0.0005) / self.time_rate()
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(wait_wall_s):
-                    await self._wake.wait()
-            late_s = time.monotonic() - woke_at - wait_wall_s
+            self._due_wall = woke_at + wait_wall_s
+            stalls = self.stalls
+            try:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(wait_wall_s):
+                        await self._wake.wait()
+            finally:
+                # Measured here, or by the first read after the stall (_on_link_batch).
+                self._check_stall()
+                self._due_wall = math.inf  # not waiting: nobody is late
+            if self.stalls != stalls:
+                # The backlog first (the link reads all of it in one pass): act on what
+                # is true now, not on what was true before the stall.
+                await asyncio.sleep(0)
             woke_at = time.monotonic()
-            if late_s > STALL_REPORT_S:
-                # Nothing we send goes out meanwhile: worth knowing when a watchdog trips.
-                self.stalls += 1
-                self.stalled_at_s, self.stall_s = self.now(), late_s * self.time_rate()
-                self.event("warning", f"event loop stalled for {late_s:.2f} s wall (CPU?)")
             if self._fatal is not None:
                 return
 

@@ -18,8 +18,10 @@
     event loop's reader callback (no thread). Writes that would block are dropped and
     counted (a saturated radio must not stall the control loop).
 
-A link delivers raw bytes to ``on_data(data)``: one call per datagram on UDP, arbitrary
-chunks on TCP (``is_stream``). It owns its socket and never decodes.
+A link delivers raw bytes to ``on_data(data, addr)``: one call per datagram on UDP,
+arbitrary chunks on TCP and serial (``is_stream``); then ``on_batch(dropped)`` once per
+read, after everything that read brought (on UDP, every queued datagram). It owns its
+socket and never decodes.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ import contextlib
 import logging
 import os
 import socket
+import struct
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -105,33 +109,54 @@ def _parse_serial(url: str, text: str) -> LinkSpec:
     return LinkSpec("serial", device, int(baud_text))
 
 
-class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, link: UdpLink) -> None:
-        self._link = link
-
-    def datagram_received(self, data: bytes, addr: tuple[str | bytes, int]) -> None:
-        self._link._received(data, (str(addr[0]), int(addr[1])))
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable while the far end is not up yet: expected, not fatal.
-        log.debug("udp error: %s", exc)
+#: datagrams read per wake-up at most, so that a flood cannot starve the event loop
+MAX_DATAGRAMS_PER_WAKE = 1024
+#: receive buffer asked for (the kernel caps it at net.core.rmem_max): at the default
+#: 208 KiB a busy autopilot stream fills it within a second of a stall of this process,
+#: and the kernel then drops the *newest* datagrams, the ones that say what happened.
+RECEIVE_BUFFER_BYTES = 4 << 20
+#: Linux's SO_MEMINFO: the socket's memory figures, the 9th being the datagrams it
+#: dropped for lack of room (one getsockopt per wake-up)
+SO_MEMINFO = 55 if sys.platform == "linux" else None
+_MEMINFO = struct.Struct("9I")
 
 
 class UdpLink:
-    """``udpin`` / ``udpout`` over one asyncio datagram endpoint."""
+    """``udpin`` / ``udpout`` over one non-blocking UDP socket read by the event loop.
+
+    Each wake-up reads every queued datagram (up to :data:`MAX_DATAGRAMS_PER_WAKE`), in
+    order, then calls ``on_batch(dropped)`` once, ``dropped`` being how many datagrams the
+    kernel discarded since the last batch because the receive buffer was full (Linux;
+    0 elsewhere). So after a
+    stall of this process the whole backlog is known before anything acts on it: asyncio's
+    datagram transport reads one datagram per loop pass, oldest first, which let the
+    daemon command from what it knew before the stall. ``drains`` counts the wake-ups
+    that left the socket empty: a datagram read while ``drains`` is greater than its value
+    at some instant was queued after that instant's backlog."""
 
     is_stream = False
 
-    def __init__(self, spec: LinkSpec, on_data: Callable[[bytes, tuple[str, int]], None]) -> None:
+    def __init__(
+        self,
+        spec: LinkSpec,
+        on_data: Callable[[bytes, tuple[str, int]], None],
+        on_batch: Callable[[int], None] | None = None,
+    ) -> None:
         self.spec = spec
         self._on_data = on_data
-        self._transport: asyncio.DatagramTransport | None = None
+        self._on_batch = on_batch
+        self._sock: socket.socket | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self.remote: tuple[str, int] | None = (
             (spec.host, spec.port) if spec.kind == "udpout" else None
         )
         self.local_port: int | None = None
         self.locked = False
         self.foreign_datagrams = 0
+        self.dropped = 0  # by the kernel: receive buffer full
+        self.drains = 0
+        self.drained = True  # the last wake-up emptied the socket
+        self.send_errors = 0
 
     def lock(self, addr: tuple[str, int]) -> None:
         """Hear and answer only ``addr`` from now on (``udpin``; ``udpout`` is fixed)."""
@@ -139,20 +164,60 @@ class UdpLink:
         self.locked = True
 
     async def start(self) -> None:
-        loop = asyncio.get_running_loop()
+        udpin = self.spec.kind == "udpin"
         try:
-            if self.spec.kind == "udpin":
-                transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagrams(self), local_addr=(self.spec.host, self.spec.port)
-                )
-            else:
-                transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagrams(self), local_addr=("0.0.0.0", 0)
-                )
+            local = (self.spec.host, self.spec.port) if udpin else ("0.0.0.0", 0)
+            family, _, _, _, addr = socket.getaddrinfo(*local, type=socket.SOCK_DGRAM)[0]
+            if not udpin:
+                far = socket.getaddrinfo(self.spec.host, self.spec.port, family,
+                                         socket.SOCK_DGRAM)[0][4]  # fmt: skip
+                self.remote = (str(far[0]), int(far[1]))
+            sock = socket.socket(family, socket.SOCK_DGRAM)
         except OSError as exc:
             raise LinkError(f"cannot open {self.spec}: {exc.strerror or exc}") from exc
-        self._transport = transport
-        self.local_port = int(transport.get_extra_info("sockname")[1])
+        try:
+            sock.setblocking(False)
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+            sock.bind(addr)
+        except OSError as exc:
+            sock.close()
+            raise LinkError(f"cannot open {self.spec}: {exc.strerror or exc}") from exc
+        self._sock = sock
+        self.local_port = int(sock.getsockname()[1])
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(sock.fileno(), self._readable)
+
+    def _readable(self) -> None:
+        sock = self._sock
+        if sock is None:
+            return
+        self.drained = False
+        for _ in range(MAX_DATAGRAMS_PER_WAKE):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                self.drained = True
+                self.drains += 1
+                break
+            except OSError as exc:  # ICMP port unreachable while the far end is not up
+                log.debug("udp error: %s", exc)
+                continue
+            self._received(data, (str(addr[0]), int(addr[1])))
+            if self._sock is None:
+                return  # closed by a handler
+        dropped = max(0, self._kernel_drops(sock) - self.dropped)
+        self.dropped += dropped
+        if self._on_batch is not None:
+            self._on_batch(dropped)
+
+    def _kernel_drops(self, sock: socket.socket) -> int:
+        if SO_MEMINFO is None:
+            return self.dropped
+        try:
+            return int(_MEMINFO.unpack(sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 36))[8])
+        except (OSError, struct.error):
+            return self.dropped
 
     def _received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.locked and addr != self.remote:
@@ -163,16 +228,24 @@ class UdpLink:
         self._on_data(data, addr)
 
     def send(self, data: bytes) -> bool:
-        """Send one datagram; False if no far end is known yet (udpin before any input)."""
-        if self._transport is None or self.remote is None:
+        """Send one datagram; False if no far end is known yet (udpin before any input),
+        or the kernel refused it (counted in ``send_errors``)."""
+        if self._sock is None or self.remote is None:
             return False
-        self._transport.sendto(data, self.remote)
+        try:
+            self._sock.sendto(data, self.remote)
+        except OSError as exc:  # full send buffer, far end gone (ICMP): a lost datagram
+            self.send_errors += 1
+            log.debug("udp send: %s", exc)
+            return False
         return True
 
     async def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
+        if self._sock is not None:
+            if self._loop is not None:
+                self._loop.remove_reader(self._sock.fileno())
+            self._sock.close()
+            self._sock = None
 
 
 class TcpLink:
@@ -184,10 +257,12 @@ class TcpLink:
         self,
         spec: LinkSpec,
         on_data: Callable[[bytes, tuple[str, int]], None],
+        on_batch: Callable[[int], None] | None = None,
         reconnect_s: float = 1.0,
     ) -> None:
         self.spec = spec
         self._on_data = on_data
+        self._on_batch = on_batch
         self._reconnect_s = reconnect_s
         self._writer: asyncio.StreamWriter | None = None
         self._task: asyncio.Task[None] | None = None
@@ -212,8 +287,10 @@ class TcpLink:
             self._writer = writer
             self.connected.set()
             try:
-                while data := await reader.read(65536):
+                while data := await reader.read(1 << 18):
                     self._on_data(data, self.remote)
+                    if self._on_batch is not None:
+                        self._on_batch(0)
             except OSError as exc:
                 log.debug("tcp read %s: %s", self.spec, exc)
             finally:
@@ -243,9 +320,15 @@ class SerialLink:
 
     is_stream = True
 
-    def __init__(self, spec: LinkSpec, on_data: Callable[[bytes, tuple[str, int]], None]) -> None:
+    def __init__(
+        self,
+        spec: LinkSpec,
+        on_data: Callable[[bytes, tuple[str, int]], None],
+        on_batch: Callable[[int], None] | None = None,
+    ) -> None:
         self.spec = spec
         self._on_data = on_data
+        self._on_batch = on_batch
         self._fd: int | None = None
         self.remote = (spec.host, spec.port)
         self.dropped_writes = 0
@@ -283,6 +366,8 @@ class SerialLink:
             return
         if data:
             self._on_data(data, self.remote)
+            if self._on_batch is not None:
+                self._on_batch(0)
 
     def send(self, data: bytes) -> bool:
         if self._fd is None:
@@ -304,11 +389,13 @@ class SerialLink:
 
 
 def open_link(
-    spec: LinkSpec, on_data: Callable[[bytes, tuple[str, int]], None]
+    spec: LinkSpec,
+    on_data: Callable[[bytes, tuple[str, int]], None],
+    on_batch: Callable[[int], None] | None = None,
 ) -> UdpLink | TcpLink | SerialLink:
     """The transport for ``spec`` (call ``await link.start()`` next)."""
     if spec.kind == "tcp":
-        return TcpLink(spec, on_data)
+        return TcpLink(spec, on_data, on_batch)
     if spec.kind == "serial":
-        return SerialLink(spec, on_data)
-    return UdpLink(spec, on_data)
+        return SerialLink(spec, on_data, on_batch)
+    return UdpLink(spec, on_data, on_batch)

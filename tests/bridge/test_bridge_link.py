@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import socket
 import sys
 
 import pytest
@@ -162,3 +163,66 @@ def test_serial_over_a_pty() -> None:
         os.close(slave)
 
     asyncio.run(go())
+
+
+def test_udp_backlog_is_read_in_one_pass_then_one_batch_call() -> None:
+    """Datagrams queued while the loop was busy (a stall) are all read, in order, before
+    the daemon acts: one batch callback after them, not one action per datagram."""
+
+    async def go() -> tuple[list[int], list[tuple[int, int]], int]:
+        got: list[int] = []
+        batches: list[tuple[int, int]] = []
+        link = UdpLink(
+            parse_url("udpin:127.0.0.1:0"),
+            lambda d, _a: got.append(int.from_bytes(d[:4], "big")),
+            lambda dropped: batches.append((len(got), dropped)),
+        )
+        await link.start()
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for k in range(300):  # queued in the kernel: the loop does not run meanwhile
+                sender.sendto(k.to_bytes(4, "big") + bytes(40), ("127.0.0.1", link.local_port))
+            await asyncio.sleep(0)  # one pass: one readiness callback
+            await asyncio.sleep(0)
+            return got, batches, link.drains
+        finally:
+            sender.close()
+            await link.close()
+
+    got, batches, drains = asyncio.run(go())
+    assert got == list(range(300))
+    assert batches == [(300, 0)]  # asyncio's datagram transport reads one per pass
+    assert drains == 1
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="SO_MEMINFO is Linux's")
+def test_udp_datagrams_the_kernel_dropped_are_counted() -> None:
+    """A stall long enough to fill the receive buffer loses the newest datagrams; the
+    link says how many, so the daemon knows its backlog is not the whole story."""
+    sent = 30000
+
+    async def go() -> tuple[int, int, list[int]]:
+        got: list[int] = []
+        drops: list[int] = []
+        link = UdpLink(parse_url("udpin:127.0.0.1:0"), lambda _d, _a: got.append(1), drops.append)
+        await link.start()
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            for _ in range(sent):
+                sender.sendto(bytes(60), ("127.0.0.1", link.local_port))
+            await asyncio.sleep(0)  # the first wake-up reads a part and counts the drops
+            await asyncio.sleep(0)
+            first = list(drops)
+            async with asyncio.timeout(5):
+                while link.drains == 0:
+                    await asyncio.sleep(0)
+            assert first and first[0] == link.dropped  # known at once, not later
+            return len(got), link.dropped, drops
+        finally:
+            sender.close()
+            await link.close()
+
+    received, dropped, drops = asyncio.run(go())
+    assert dropped > 0
+    assert received + dropped == sent
+    assert sum(drops) == dropped

@@ -109,8 +109,10 @@ def test_frozen_bridge_recovers_and_nothing_unsafe_happens(
     """SIGSTOP for 1.5 s wall (15 s simulated at 10x), then SIGCONT. PX4's offboard-loss
     failsafe (10 s here) holds the vehicle meanwhile; the thawed bridge knows its own stall
     caused it: with ``--resume`` it takes the vehicle back, without it stays idle (a
-    link loss of ours, not a pilot's takeover). ArduPilot stops after GUID_TIMEOUT and
-    stays in GUIDED, so the bridge simply carries on."""
+    link loss of ours, not a pilot's takeover) and sends nothing (the link timeout, 20 s,
+    has not passed: a bridge that acted on its pre-stall state would command at once).
+    ArduPilot stops after GUID_TIMEOUT and stays in GUIDED, so the bridge simply carries
+    on."""
     f = team_of_three(fleets, tmp_path, personality, ("--resume",) if resume else ())
     assert f.gcs is not None and f.mission is not None
     frozen_at = now_s(f, 1)
@@ -139,8 +141,46 @@ def test_frozen_bridge_recovers_and_nothing_unsafe_happens(
         time_idle = now_s(f, 1)
         wait_for(lambda: now_s(f, 1) > time_idle + 10.0, 5, "10 s simulated")
         assert f.gcs.mode(1, "px4") == "AUTO.LOITER"  # left to the firmware, as documented
+        # Not one setpoint after the thaw: PX4's fallback would have cleared at the first
+        # (its user's mode is still OFFBOARD). The daemon reads its whole backlog, and
+        # sees the hold, before it commands anything.
+        assert "offboard signal back" not in f.log("mock")
         assert f.alive("bridge0")
     assert lowest_altitude_m(f, 1, frozen_at) > 0.8 * f.mission.altitude_m
+    assert f.min_distance_over_run_m([1, 2, 3], after_t_s=frozen_at) > f.mission.collision_radius_m
+
+
+def test_frozen_bridge_whose_backlog_overflowed_waits_for_a_fresh_heartbeat(
+    fleets: list[Fleet], tmp_path: Path
+) -> None:
+    """The same 15 s stall on PX4, but a flood from another local socket fills bridge 0's
+    receive buffer first, so the kernel drops what the vehicle sent next, the HEARTBEAT
+    showing its failsafe hold among it. What the bridge then reads is all from before the
+    failsafe; it must not command on it, but wait for a HEARTBEAT sent after the stall."""
+    f = team_of_three(fleets, tmp_path, "px4")
+    assert f.gcs is not None and f.mission is not None
+    frozen_at = now_s(f, 1)
+    f.procs["bridge0"].send_signal(signal.SIGSTOP)
+    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(30000):  # about 25 MB of kernel memory: more than the buffer holds
+            flood.sendto(bytes(60), ("127.0.0.1", f.base_port))
+        wait_for(lambda: now_s(f, 1) > frozen_at + 15.0, 10, "15 s simulated")
+        assert f.gcs.mode(1, "px4") == "AUTO.LOITER"
+    finally:
+        flood.close()
+        f.procs["bridge0"].send_signal(signal.SIGCONT)
+
+    def log() -> str:
+        return f.log("bridge0")
+
+    wait_for(lambda: "no setpoints until a fresh HEARTBEAT" in log(), 5, "the overflow seen")
+    wait_for(lambda: "our link loss, not a pilot's" in log(), 5, "own outage seen")
+    wait_for(lambda: "not resuming" in log(), 5, "idle")
+    time_idle = now_s(f, 1)
+    wait_for(lambda: now_s(f, 1) > time_idle + 5.0, 5, "5 s simulated")
+    assert "offboard signal back" not in f.log("mock")  # not one setpoint after the thaw
+    assert f.gcs.mode(1, "px4") == "AUTO.LOITER"
     assert f.min_distance_over_run_m([1, 2, 3], after_t_s=frozen_at) > f.mission.collision_radius_m
 
 
