@@ -40,6 +40,10 @@ def check(f: Flight, now_s: float) -> None:
 
 def _px4(f: Flight, now_s: float) -> None:
     st = f.status
+    fell_back = f.offboard_fallback_s
+    if fell_back is not None and st.armed and st.setpoint is not None:
+        if st.setpoint.received_s > fell_back + EPS_S and f.stream_flowing(now_s):
+            _offboard_back(f)
     if st.mode == "OFFBOARD" and st.armed and st.setpoint is not None:
         age = now_s - st.setpoint.received_s
         if age > f.params["COM_OF_LOSS_T"] + EPS_S:
@@ -64,12 +68,28 @@ def _offboard_lost(f: Flight, now_s: float) -> None:
     f.say(SEV_CRITICAL, f"Failsafe: no offboard, activating {target}")
     log.warning("vehicle %d: offboard lost at t=%.3f s, %s", f.cfg.sysid, now_s, target)
     f.set_mode(target, "offboard loss")
+    f.offboard_fallback_s = now_s
     if action == 0 and st.landed == LandedState.IN_AIR:
         # Position mode needs RC, which SITL has not: PX4 descends where it is and,
         # once landed and disarmed, shows the user's mode again (OFFBOARD).
         f.hold_here()
         st.landed = LandedState.LANDING
         f.mode_after_disarm = f.ap.offboard_mode
+
+
+def _offboard_back(f: Flight) -> None:
+    """PX4 takes offboard loss as a *mode fallback* (commander/failsafe/failsafe.cpp,
+    checkModeFallback): the user's mode stays OFFBOARD, and once setpoints flow again the
+    fallback clears and the vehicle is in OFFBOARD at once. Seen on PX4 v1.16 SIH: a
+    bridge that sent setpoints after a stall took its vehicle back from POSCTL."""
+    st = f.status
+    f.offboard_fallback_s = None
+    f.mode_after_disarm = None
+    if st.landed == LandedState.LANDING and not f.body.on_ground:
+        st.landed = LandedState.IN_AIR  # the position-mode descent ends
+    f.say(SEV_CRITICAL, "Failsafe cleared: offboard signal back")
+    log.warning("vehicle %d: offboard signal back, %s", f.cfg.sysid, f.ap.offboard_mode)
+    f.set_mode(f.ap.offboard_mode, "offboard signal back")
 
 
 def _ardupilot(f: Flight, now_s: float) -> None:

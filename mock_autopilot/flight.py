@@ -54,11 +54,16 @@ class Flight:
         self.took_off = False
         self.takeoff_down_m = 0.0
         self.mode_after_disarm: str | None = None
+        #: PX4: when its offboard-loss fallback took over (the user's mode is still
+        #: OFFBOARD, and is back the moment the setpoints are); None when not in it
+        self.offboard_fallback_s: float | None = None
         self.rtl_phase = ""
 
     # ------------------------------------------------------------------ transitions
     def set_mode(self, mode: str, reason: str) -> None:
         st = self.status
+        if reason != "offboard loss":
+            self.offboard_fallback_s = None  # a mode chosen (even the one shown) ends it
         if mode == st.mode:
             return
         st.mode = mode
@@ -82,11 +87,13 @@ class Flight:
         self.took_off = False
         self.touchdown_s = None
         self.mode_after_disarm = None
+        self.offboard_fallback_s = None
         self.say(SEV_INFO, "Armed")
 
     def disarm(self, reason: str) -> None:
         st = self.status
         st.armed = False
+        self.offboard_fallback_s = None
         st.landed = LandedState.ON_GROUND if self.body.on_ground else st.landed
         self.say(SEV_INFO, f"Disarmed ({reason})")
         if self.mode_after_disarm is not None:

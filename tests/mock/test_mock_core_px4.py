@@ -125,6 +125,36 @@ def test_offboard_loss_default_is_px4s_position_mode_which_descends_without_rc()
     assert sim.heartbeat_mode() == "OFFBOARD"
 
 
+@pytest.mark.parametrize("failsafe", ["position", "hold", "land"])
+def test_offboard_loss_is_a_fallback_that_clears_when_setpoints_return(failsafe: str) -> None:
+    """PX4 keeps OFFBOARD as the user's mode under its offboard-loss fallback: setpoints
+    again, and it is back in OFFBOARD at once, the descent (position, land) ended."""
+    sim = CoreSim(failsafe=failsafe)
+    in_offboard(sim, (2.0, 0.0, 0.0))
+    sim.run(sim.t + 1.5)
+    fallback = {"position": "POSCTL", "hold": "AUTO.LOITER", "land": "AUTO.LAND"}[failsafe]
+    assert sim.vehicle.mode == fallback
+    sim.run(sim.t + 0.5)
+    alt = -sim.vehicle.state.down_m
+    sim.run(sim.t + 0.05, stream=(1.0, 0.0, 0.0))
+    assert sim.vehicle.mode == "OFFBOARD"
+    assert any("offboard signal back" in t for t in sim.texts())
+    sim.run(sim.t + 2.0, stream=(1.0, 0.0, 0.0))
+    assert -sim.vehicle.state.down_m == pytest.approx(alt, abs=0.3)  # no longer descending
+    assert sim.vehicle.state.vn_m_s == pytest.approx(1.0)
+
+
+def test_offboard_fallback_ends_with_a_mode_the_user_chooses() -> None:
+    sim = CoreSim(failsafe="hold")
+    in_offboard(sim)
+    sim.run(sim.t + 1.5)
+    assert sim.vehicle.mode == "AUTO.LOITER"
+    # Even the mode shown, once commanded, is the user's mode: no fallback left to clear.
+    assert sim.set_mode("AUTO.LOITER") == ACCEPTED
+    sim.run(sim.t + 0.5, stream=(0.0, 0.0, 0.0))
+    assert sim.vehicle.mode == "AUTO.LOITER"
+
+
 def test_offboard_loss_failsafe_land_lands_and_disarms() -> None:
     sim = CoreSim(failsafe="land")
     in_offboard(sim)
