@@ -40,10 +40,15 @@ def check(f: Flight, now_s: float) -> None:
 
 def _px4(f: Flight, now_s: float) -> None:
     st = f.status
-    fell_back = f.offboard_fallback_s
-    if fell_back is not None and st.armed and st.setpoint is not None:
-        if st.setpoint.received_s > fell_back + EPS_S and f.stream_flowing(now_s):
-            _offboard_back(f)
+    fell_back, sp = f.offboard_fallback_s, st.setpoint
+    if (
+        fell_back is not None
+        and st.armed
+        and sp is not None
+        and sp.received_s > fell_back + EPS_S
+        and f.stream_flowing(now_s)
+    ):
+        _offboard_back(f)
     if st.mode == "OFFBOARD" and st.armed and st.setpoint is not None:
         age = now_s - st.setpoint.received_s
         if age > f.params["COM_OF_LOSS_T"] + EPS_S:
