@@ -75,6 +75,9 @@ NON_VEHICLE_TYPES = {MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27}  # + gim
 
 #: a tick that wakes this much later than asked (wall seconds) is reported as a stall
 STALL_REPORT_S = 0.25
+#: after a stall, reads of the link (each up to MAX_DATAGRAMS_PER_WAKE) before acting
+#: regardless: more than the 4 MiB receive buffer holds of small datagrams
+CATCH_UP_READS = 16
 
 EXIT_OK = 0
 EXIT_STARTUP_FAILED = 1
@@ -175,6 +178,9 @@ class Daemon:
         # STALL_REPORT_S, and the process has stalled (judged before acting on input).
         self._due_wall = math.inf
         self._control_due = False  # an own position arrived in the batch being read
+        # Reads of the link since a stall, while its backlog is still being read (None:
+        # caught up). Nothing is commanded meanwhile: the backlog's start is the past.
+        self._catch_up: int | None = None
         # After the kernel dropped autopilot datagrams, the mode is unknown until a
         # HEARTBEAT queued after the backlog (UdpLink.drains reaches this): no setpoints.
         self._fresh_heartbeat_at_drain: int | None = None
@@ -278,6 +284,11 @@ class Daemon:
                     "by the kernel in all"
                     + ("; no setpoints until a fresh HEARTBEAT" if held else ""),
                 )
+        if self._catch_up is not None:
+            self._catch_up += 1
+            if not getattr(link, "drained", True) and self._catch_up < CATCH_UP_READS:
+                return  # more of the backlog queued: act once it is all read
+            self._catch_up = None
         if self._control_due:
             self._control_due = False
             self._control(self.now())
@@ -289,6 +300,7 @@ class Daemon:
             # Nothing we send goes out meanwhile: worth knowing when a watchdog trips.
             self.stalls += 1
             self.stalled_at_s, self.stall_s = self.now(), late_s * self.time_rate()
+            self._catch_up = 0
             self.event("warning", f"event loop stalled for {late_s:.2f} s wall (CPU?)")
 
     def _on_heartbeat(self, msg: Any) -> None:
@@ -650,9 +662,13 @@ class Daemon:
                 self._check_stall()
                 self._due_wall = math.inf  # not waiting: nobody is late
             if self.stalls != stalls:
-                # The backlog first (the link reads all of it in one pass): act on what
-                # is true now, not on what was true before the stall.
-                await asyncio.sleep(0)
+                # The backlog first (each loop pass reads up to 1024 datagrams of it): act
+                # on what is true now, not on what was true before the stall.
+                for _ in range(CATCH_UP_READS + 1):
+                    await asyncio.sleep(0)
+                    if self._catch_up is None:
+                        break
+                self._catch_up = None  # nothing was queued (a silent link)
             woke_at = time.monotonic()
             if self._fatal is not None:
                 return

@@ -144,42 +144,50 @@ def test_frozen_bridge_recovers_and_nothing_unsafe_happens(
         # Not one setpoint after the thaw: PX4's fallback would have cleared at the first
         # (its user's mode is still OFFBOARD). The daemon reads its whole backlog, and
         # sees the hold, before it commands anything.
-        assert "offboard signal back" not in f.log("mock")
+        assert "vehicle 1: offboard signal back" not in f.log("mock")
         assert f.alive("bridge0")
     assert lowest_altitude_m(f, 1, frozen_at) > 0.8 * f.mission.altitude_m
     assert f.min_distance_over_run_m([1, 2, 3], after_t_s=frozen_at) > f.mission.collision_radius_m
 
 
-def test_frozen_bridge_whose_backlog_overflowed_waits_for_a_fresh_heartbeat(
-    fleets: list[Fleet], tmp_path: Path
+@pytest.mark.parametrize("flood", [3000, 30000])
+def test_frozen_bridge_behind_a_flood_reads_it_all_or_waits_for_a_fresh_heartbeat(
+    fleets: list[Fleet], tmp_path: Path, flood: int
 ) -> None:
-    """The same 15 s stall on PX4, but a flood from another local socket fills bridge 0's
-    receive buffer first, so the kernel drops what the vehicle sent next, the HEARTBEAT
-    showing its failsafe hold among it. What the bridge then reads is all from before the
-    failsafe; it must not command on it, but wait for a HEARTBEAT sent after the stall."""
+    """The same 15 s stall on PX4, with a flood from another local socket queued first.
+    3000 datagrams: the backlog takes three reads of 1024, the vehicle's failsafe HEARTBEAT
+    in the last; the bridge must read them all before it acts. 30 000: more than the
+    receive buffer holds, so the kernel drops what the vehicle sent next, that HEARTBEAT
+    among it; what the bridge reads is all from before the failsafe, and it must wait for
+    a HEARTBEAT sent after the stall. Either way: not one setpoint after the thaw."""
     f = team_of_three(fleets, tmp_path, "px4")
     assert f.gcs is not None and f.mission is not None
     frozen_at = now_s(f, 1)
     f.procs["bridge0"].send_signal(signal.SIGSTOP)
-    flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        for _ in range(30000):  # about 25 MB of kernel memory: more than the buffer holds
-            flood.sendto(bytes(60), ("127.0.0.1", f.base_port))
+        for _ in range(flood):  # 30 000: 25 MB of kernel memory, more than the buffer
+            sock.sendto(bytes(60), ("127.0.0.1", f.base_port))
         wait_for(lambda: now_s(f, 1) > frozen_at + 15.0, 10, "15 s simulated")
         assert f.gcs.mode(1, "px4") == "AUTO.LOITER"
     finally:
-        flood.close()
+        sock.close()
         f.procs["bridge0"].send_signal(signal.SIGCONT)
 
     def log() -> str:
         return f.log("bridge0")
 
-    wait_for(lambda: "no setpoints until a fresh HEARTBEAT" in log(), 5, "the overflow seen")
+    wait_for(lambda: "event loop stalled" in log(), 5, "the stall reported")
+    if flood > 10000:
+        wait_for(lambda: "no setpoints until a fresh HEARTBEAT" in log(), 5, "the overflow")
+    else:
+        assert "dropped by the kernel" not in log()
     wait_for(lambda: "our link loss, not a pilot's" in log(), 5, "own outage seen")
     wait_for(lambda: "not resuming" in log(), 5, "idle")
     time_idle = now_s(f, 1)
     wait_for(lambda: now_s(f, 1) > time_idle + 5.0, 5, "5 s simulated")
-    assert "offboard signal back" not in f.log("mock")  # not one setpoint after the thaw
+    # Not one setpoint after the thaw (vehicle 1 is bridge 0's).
+    assert "vehicle 1: offboard signal back" not in f.log("mock")
     assert f.gcs.mode(1, "px4") == "AUTO.LOITER"
     assert f.min_distance_over_run_m([1, 2, 3], after_t_s=frozen_at) > f.mission.collision_radius_m
 
