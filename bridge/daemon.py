@@ -177,6 +177,10 @@ class Daemon:
         # When the tick loop is due to wake (wall clock): later than this by more than
         # STALL_REPORT_S, and the process has stalled (judged before acting on input).
         self._due_wall = math.inf
+        # When the work now running began (wall clock): a setpoint decided then and sent
+        # more than STALL_REPORT_S later was decided before a stall, and is not sent.
+        self._decided_wall = time.monotonic()
+        self.stale_setpoints = 0
         self._control_due = False  # an own position arrived in the batch being read
         # Reads of the link since a stall, while its backlog is still being read (None:
         # caught up). Nothing is commanded meanwhile: the backlog's start is the past.
@@ -268,6 +272,7 @@ class Daemon:
         newest own position. Never on a sample older than the rest of the backlog: after
         a stall, the oldest datagrams come first, and acting on each in turn would command
         from what was true before the stall (a mode the firmware has since left)."""
+        self._decided_wall = time.monotonic()
         self._check_stall()
         link = self.link
         if dropped and self.sysid is not None and isinstance(link, UdpLink):
@@ -468,6 +473,13 @@ class Daemon:
         # clock estimate read again ms later is, at 10x, tens of ms further on).
         t = self._step_at_s if self._step_at_s is not None else self.sim_time_s()
         self._step_at_s = None
+        if time.monotonic() - self._decided_wall > STALL_REPORT_S:
+            # The process froze between the decision and here (SIGSTOP, a starved CPU):
+            # what it decided on is from before the stall. Seen once in 7 whole-suite
+            # runs: a frozen bridge's first act on thawing, PX4 taken out of its failsafe.
+            self.stale_setpoints += 1
+            self.event("warning", "a setpoint decided before a stall was not sent")
+            return
         if self.sysid is None:
             return
         tb = int(t * 1000) & 0xFFFFFFFF
@@ -587,7 +599,7 @@ class Daemon:
         # Lateness is judged from one wake-up to the next, so that a stall anywhere in the
         # cycle counts (SIGSTOP in a message handler or in this loop's own work too), not
         # only one that falls inside the wait.
-        woke_at = time.monotonic()
+        woke_at = self._decided_wall = time.monotonic()
         while True:
             now = self.now()
             if now - last_hb >= 1.0:
@@ -669,7 +681,7 @@ class Daemon:
                     if self._catch_up is None:
                         break
                 self._catch_up = None  # nothing was queued (a silent link)
-            woke_at = time.monotonic()
+            woke_at = self._decided_wall = time.monotonic()
             if self._fatal is not None:
                 return
 
