@@ -491,6 +491,8 @@ def split_stream(data: bytes, holder: PtyBridge) -> list[bytes]:
             buf = b""
             break
         buf = buf[start:]
+        if len(buf) < 12:
+            break  # a header cut by the read: the rest comes with the next one
         size = 12 + buf[1] + (13 if buf[2] & 1 else 0)
         if len(buf) < size:
             break
