@@ -230,13 +230,14 @@ def test_udp_datagrams_the_kernel_dropped_are_counted() -> None:
 
 def test_the_serial_tests_relay_splits_a_stream_cut_anywhere() -> None:
     """The pty relay of the serial flight test (bridge_fleet.split_stream) must give whole
-    frames whatever the read cut: a cut right after a frame's first byte or two once
-    raised IndexError in its thread, and the serial flight then timed out."""
+    frames whatever the read cut, after bytes that are no frame (a pty echoes until the
+    bridge sets raw mode): a read ending one or two bytes into the first frame once raised
+    IndexError in the relay's thread, and the serial flight then timed out."""
     from bridge_fleet import split_stream
 
     codec = MavlinkCodec(1, 1)
     frames = [codec.encode(codec.mav.heartbeat_encode(2, 12, 0, k, 4)) for k in range(5)]
-    stream = b"".join(frames)
+    stream = bytes(range(11)) + b"".join(frames)
 
     class Holder:
         _pending = b""
