@@ -32,7 +32,10 @@ vehicles = 3
 [harness]
 settle_s = 10.0
 """
-SPEED = {"px4": 2.0, "ardupilot": 8.0}  # PX4 at 2x: see test_bridge_realsitl.py
+# PX4 at 2x: see test_bridge_realsitl.py. ArduPilot at 4x: at 8x, beside another flight
+# of the suite on the other core, its 3 SITL instances fell to 2.5x, the harness lagged,
+# and each bridge dropped most of its ranges (twice in 5 whole-suite runs).
+SPEED = {"px4": 2.0, "ardupilot": 4.0}
 # The end action the bridges fly when the harness stops them: one per firmware, so that
 # between this file and test_bridge_realsitl.py (land) every end action is confirmed.
 END_ACTION = {"px4": "rtl", "ardupilot": "hold"}
