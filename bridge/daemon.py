@@ -63,6 +63,7 @@ from bridge.safety import (
 )
 from bridge.setpoint_law import GuidanceInputs, SetpointLaw
 from bridge.signing_io import SigningShell
+from bridge.stalls import CATCH_UP_READS, StallGuard
 from bridge.tracking_io import TrackingShell
 
 log = logging.getLogger(__name__)
@@ -72,12 +73,6 @@ MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 NON_VEHICLE_TYPES = {MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27}  # + gimbal, ADSB
-
-#: a tick that wakes this much later than asked (wall seconds) is reported as a stall
-STALL_REPORT_S = 0.25
-#: after a stall, reads of the link (each up to MAX_DATAGRAMS_PER_WAKE) before acting
-#: regardless: more than the 4 MiB receive buffer holds of small datagrams
-CATCH_UP_READS = 16
 
 EXIT_OK = 0
 EXIT_STARTUP_FAILED = 1
@@ -171,23 +166,9 @@ class Daemon:
         self.last_setpoint: tuple[NDArray[np.float64], float] | None = None
         self.last_sent_at_s = -math.inf
         self.setpoints_sent = 0
-        self.stalls = 0
-        self.stalled_at_s: float | None = None  # when the last stall ended (our clock)
-        self.stall_s = 0.0
-        # When the tick loop is due to wake (wall clock): later than this by more than
-        # STALL_REPORT_S, and the process has stalled (judged before acting on input).
-        self._due_wall = math.inf
-        # When the work now running began (wall clock): a setpoint decided then and sent
-        # more than STALL_REPORT_S later was decided before a stall, and is not sent.
-        self._decided_wall = time.monotonic()
-        self.stale_setpoints = 0
+        # Our own stalls, and what we may do after one (bridge/stalls.py).
+        self.stall = StallGuard(time.monotonic())
         self._control_due = False  # an own position arrived in the batch being read
-        # Reads of the link since a stall, while its backlog is still being read (None:
-        # caught up). Nothing is commanded meanwhile: the backlog's start is the past.
-        self._catch_up: int | None = None
-        # After the kernel dropped autopilot datagrams, the mode is unknown until a
-        # HEARTBEAT queued after the backlog (UdpLink.drains reaches this): no setpoints.
-        self._fresh_heartbeat_at_drain: int | None = None
         self._drops_told_at_s = -math.inf
         self.last_step: NFStep | None = None
         self._tasks: set[asyncio.Task[Any]] = set()
@@ -272,15 +253,15 @@ class Daemon:
         newest own position. Never on a sample older than the rest of the backlog: after
         a stall, the oldest datagrams come first, and acting on each in turn would command
         from what was true before the stall (a mode the firmware has since left)."""
-        self._decided_wall = time.monotonic()
+        self.stall.begin(time.monotonic())
         self._check_stall()
         link = self.link
         if dropped and self.sysid is not None and isinstance(link, UdpLink):
             # Dropped while we stalled: the newest, so the mode we know may be stale.
             now = self.now()
-            held = self.stalled_at_s is not None and now - self.stalled_at_s <= 1.0
+            held = self.stall.stalled_recently(now)
             if held:
-                self._fresh_heartbeat_at_drain = link.drains + (0 if link.drained else 1)
+                self.stall.hold_until_drain(link.drains, link.drained)
             if now - self._drops_told_at_s >= 1.0:  # a flood: one line a second
                 self._drops_told_at_s = now
                 self.event(
@@ -289,23 +270,16 @@ class Daemon:
                     "by the kernel in all"
                     + ("; no setpoints until a fresh HEARTBEAT" if held else ""),
                 )
-        if self._catch_up is not None:
-            self._catch_up += 1
-            if not getattr(link, "drained", True) and self._catch_up < CATCH_UP_READS:
-                return  # more of the backlog queued: act once it is all read
-            self._catch_up = None
+        if not self.stall.read(getattr(link, "drained", True)):
+            return  # more of the backlog queued: act once it is all read
         if self._control_due:
             self._control_due = False
             self._control(self.now())
 
     def _check_stall(self) -> None:
-        late_s = time.monotonic() - self._due_wall
-        if late_s > STALL_REPORT_S:
-            self._due_wall = math.inf  # this stall is reported once
+        late_s = self.stall.judge(time.monotonic(), self.now(), self.time_rate())
+        if late_s is not None:
             # Nothing we send goes out meanwhile: worth knowing when a watchdog trips.
-            self.stalls += 1
-            self.stalled_at_s, self.stall_s = self.now(), late_s * self.time_rate()
-            self._catch_up = 0
             self.event("warning", f"event loop stalled for {late_s:.2f} s wall (CPU?)")
 
     def _on_heartbeat(self, msg: Any) -> None:
@@ -330,9 +304,8 @@ class Daemon:
                 attempts=3,
             )
         self.hb_at_s = now
-        held = self._fresh_heartbeat_at_drain
-        if held is not None and isinstance(self.link, UdpLink) and self.link.drains >= held:
-            self._fresh_heartbeat_at_drain = None
+        if isinstance(self.link, UdpLink):
+            self.stall.heard_heartbeat(self.link.drains)
         self.mav_autopilot = int(msg.autopilot)
         old = (self.base_mode, self.custom_mode)
         self.base_mode = int(msg.base_mode)
@@ -473,11 +446,10 @@ class Daemon:
         # clock estimate read again ms later is, at 10x, tens of ms further on).
         t = self._step_at_s if self._step_at_s is not None else self.sim_time_s()
         self._step_at_s = None
-        if time.monotonic() - self._decided_wall > STALL_REPORT_S:
-            # The process froze between the decision and here (SIGSTOP, a starved CPU):
-            # what it decided on is from before the stall. Seen once in 7 whole-suite
-            # runs: a frozen bridge's first act on thawing, PX4 taken out of its failsafe.
-            self.stale_setpoints += 1
+        if self.stall.decided_before_stall(time.monotonic()):
+            # The process froze between the decision and here (SIGSTOP, a starved CPU).
+            # Seen once in 7 whole-suite runs: a frozen bridge's first act on thawing
+            # took PX4 out of its failsafe.
             self.event("warning", "a setpoint decided before a stall was not sent")
             return
         if self.sysid is None:
@@ -506,7 +478,7 @@ class Daemon:
         if not self.commanding or kind is SetpointKind.NONE:
             law.reset()
             return None
-        if self._fresh_heartbeat_at_drain is not None:
+        if not self.stall.mode_known:
             return None  # the mode is not known afresh yet
         if kind is SetpointKind.ZERO or self.safety.verdict is Verdict.STALE or own is None:
             return law.hover(own, target)
@@ -572,8 +544,8 @@ class Daemon:
                 armed_by_us=self.armed_by_us,
                 failsafe_mode=ap.hold_mode if ap is not None else "",
                 offboard_loss_mode=ap.offboard_loss_mode if ap is not None else None,
-                stalled_at_s=self.stalled_at_s,
-                stall_s=self.stall_s,
+                stalled_at_s=self.stall.stalled_at_s,
+                stall_s=self.stall.stall_s,
                 link_rx_at_s=self.rx_at_s,
             ),
         )
@@ -599,7 +571,8 @@ class Daemon:
         # Lateness is judged from one wake-up to the next, so that a stall anywhere in the
         # cycle counts (SIGSTOP in a message handler or in this loop's own work too), not
         # only one that falls inside the wait.
-        woke_at = self._decided_wall = time.monotonic()
+        woke_at = time.monotonic()
+        self.stall.begin(woke_at)
         while True:
             now = self.now()
             if now - last_hb >= 1.0:
@@ -648,7 +621,7 @@ class Daemon:
                 if self.machine.phase is Phase.FAILED and self._fatal is None:
                     self._fatal = Outcome.STARTUP_FAILED
                     self._wake.set()
-            fresh = self._fresh_heartbeat_at_drain is None
+            fresh = self.stall.mode_known
             if now - self.last_sent_at_s >= resend_s and self.commanding and fresh:
                 kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
                 sp: tuple[NDArray[np.float64], float] | None = None
@@ -663,8 +636,8 @@ class Daemon:
             if self.commanding:
                 wait_s = min(wait_s, self.last_sent_at_s + resend_s - self.now())
             wait_wall_s = max(wait_s, 0.0005) / self.time_rate()
-            self._due_wall = woke_at + wait_wall_s
-            stalls = self.stalls
+            self.stall.wait_until(woke_at + wait_wall_s)
+            stalls = self.stall.stalls
             try:
                 with contextlib.suppress(TimeoutError):
                     async with asyncio.timeout(wait_wall_s):
@@ -672,16 +645,17 @@ class Daemon:
             finally:
                 # Measured here, or by the first read after the stall (_on_link_batch).
                 self._check_stall()
-                self._due_wall = math.inf  # not waiting: nobody is late
-            if self.stalls != stalls:
+                self.stall.stop_waiting()
+            if self.stall.stalls != stalls:
                 # The backlog first (each loop pass reads up to 1024 datagrams of it): act
                 # on what is true now, not on what was true before the stall.
                 for _ in range(CATCH_UP_READS + 1):
                     await asyncio.sleep(0)
-                    if self._catch_up is None:
+                    if not self.stall.catching_up:
                         break
-                self._catch_up = None  # nothing was queued (a silent link)
-            woke_at = self._decided_wall = time.monotonic()
+                self.stall.caught_up()  # nothing was queued (a silent link)
+            woke_at = time.monotonic()
+            self.stall.begin(woke_at)
             if self._fatal is not None:
                 return
 
