@@ -721,6 +721,16 @@ class Daemon:
         self.commanding = False
 
     # -- run ----------------------------------------------------------------------------------
+    def end_summary(self) -> str:
+        """The flight's counts of what did not go as sent: one line at the end."""
+        st = self.stall
+        return (
+            f"end: {self.setpoints_sent} setpoints sent, {st.stale_setpoints} not sent "
+            f"(decided before a stall); {st.stalls} stalls; autopilot link: "
+            f"{self.link.send_errors} writes refused or cut short, "
+            f"{getattr(self.link, 'dropped', 0)} datagrams dropped by the kernel"
+        )
+
     def _mission_record(self) -> dict[str, Any]:
         m = asdict(self.cfg.mission)
         m.update(
@@ -792,6 +802,7 @@ class Daemon:
                     t.cancel()
                 await asyncio.gather(tick, peer, stopper, *self._tasks, return_exceptions=True)
         finally:
+            self.event("info", self.end_summary())
             for summary in self.signing.summaries():
                 self.event("info", summary)
             if self.tracking is not None:

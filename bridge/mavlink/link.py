@@ -41,6 +41,12 @@ from bridge.errors import BridgeError, ConfigError
 log = logging.getLogger(__name__)
 
 
+#: ``on_data(data, addr)``: raw bytes from the far end (a datagram, or a stream's chunk)
+OnData = Callable[[bytes, tuple[str, int]], None]
+#: ``on_batch(dropped)``: after everything one read brought (``dropped``: see UdpLink)
+OnBatch = Callable[[int], None]
+
+
 class LinkError(BridgeError):
     """The link cannot be opened (address in use, unknown host...)."""
 
@@ -139,8 +145,8 @@ class UdpLink:
     def __init__(
         self,
         spec: LinkSpec,
-        on_data: Callable[[bytes, tuple[str, int]], None],
-        on_batch: Callable[[int], None] | None = None,
+        on_data: OnData,
+        on_batch: OnBatch | None = None,
     ) -> None:
         self.spec = spec
         self._on_data = on_data
@@ -256,8 +262,8 @@ class TcpLink:
     def __init__(
         self,
         spec: LinkSpec,
-        on_data: Callable[[bytes, tuple[str, int]], None],
-        on_batch: Callable[[int], None] | None = None,
+        on_data: OnData,
+        on_batch: OnBatch | None = None,
         reconnect_s: float = 1.0,
     ) -> None:
         self.spec = spec
@@ -268,6 +274,7 @@ class TcpLink:
         self._task: asyncio.Task[None] | None = None
         self.remote = (spec.host, spec.port)
         self.connected = asyncio.Event()
+        self.send_errors = 0  # never: the stream buffers what it cannot write yet
 
     async def start(self) -> None:
         self._task = asyncio.create_task(self._run(), name=f"tcp {self.spec}")
@@ -323,15 +330,15 @@ class SerialLink:
     def __init__(
         self,
         spec: LinkSpec,
-        on_data: Callable[[bytes, tuple[str, int]], None],
-        on_batch: Callable[[int], None] | None = None,
+        on_data: OnData,
+        on_batch: OnBatch | None = None,
     ) -> None:
         self.spec = spec
         self._on_data = on_data
         self._on_batch = on_batch
         self._fd: int | None = None
         self.remote = (spec.host, spec.port)
-        self.dropped_writes = 0
+        self.send_errors = 0  # writes refused or cut short
 
     async def start(self) -> None:
         import termios
@@ -377,7 +384,7 @@ class SerialLink:
         except (BlockingIOError, OSError):
             written = 0
         if written < len(data):
-            self.dropped_writes += 1  # a partial frame is dropped by the far end's CRC
+            self.send_errors += 1  # a partial frame is dropped by the far end's CRC
             return False
         return True
 
@@ -390,8 +397,8 @@ class SerialLink:
 
 def open_link(
     spec: LinkSpec,
-    on_data: Callable[[bytes, tuple[str, int]], None],
-    on_batch: Callable[[int], None] | None = None,
+    on_data: OnData,
+    on_batch: OnBatch | None = None,
 ) -> UdpLink | TcpLink | SerialLink:
     """The transport for ``spec`` (call ``await link.start()`` next)."""
     if spec.kind == "tcp":

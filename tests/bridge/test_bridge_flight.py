@@ -3,6 +3,7 @@ GLOBAL_POSITION_INT the mock streams to its GCS port. Simulation at --speed 10."
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -81,6 +82,13 @@ def test_signal_runs_end_action_and_exits_0_within_2_s(
     assert code == 0 and elapsed < 2.0, (code, elapsed)
     wait_for(lambda: f.gcs.mode(1, personality) == mode, 3, f"mode {mode}")  # type: ignore[union-attr]
     assert f"end action {action}" in f.log("bridge0")
+    # What did not go as sent, counted in one line (a stall of a loaded machine may add
+    # to the stalls; loopback refuses no datagram, and the buffer holds a second of them).
+    end = re.search(r"end: (\d+) setpoints sent, (\d+) not sent .*; (\d+) stalls; "
+                    r"autopilot link: (\d+) writes refused .*, (\d+) datagrams dropped",
+                    f.log("bridge0"))  # fmt: skip
+    assert end is not None, f.log("bridge0")[-2000:]
+    assert int(end[1]) > 10 and int(end[4]) == 0 and int(end[5]) == 0
     # The flight log was finalized on the signal and holds what a rerun needs.
     flog = read_log(mcap)
     assert not flog.truncated
