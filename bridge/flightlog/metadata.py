@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from bridge.flightlog.errors import LogFormatError
@@ -85,3 +85,19 @@ def decode_mission(metadata: Mapping[str, str]) -> dict[str, Any]:
         except json.JSONDecodeError:
             out[key] = text
     return out
+
+
+def find_mission(metadata: Iterable[tuple[str, Mapping[str, str]]]) -> dict[str, Any]:
+    """The first ``mission`` record of a log's metadata, decoded (empty dict if none)."""
+    for name, values in metadata:
+        if name == MISSION:
+            return decode_mission(values)
+    return {}
+
+
+def mission_start_unix_ns(mission: Mapping[str, Any], first_log_time_ns: int | None) -> int:
+    """Mission start from the record, else the earliest log time, else 0."""
+    start = mission.get("start_unix_ns")
+    if isinstance(start, int):
+        return start
+    return first_log_time_ns if first_log_time_ns is not None else 0

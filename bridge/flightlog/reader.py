@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from bridge.flightlog.message import ChannelInfo, LogMessage, bad_message
-from bridge.flightlog.metadata import MISSION, decode_mission
+from bridge.flightlog.metadata import find_mission, mission_start_unix_ns
 from bridge.flightlog.stream import LogReader, Source
 
 __all__ = ["ChannelInfo", "FlightLog", "LogMessage", "bad_message", "decoded", "read_log"]
@@ -37,18 +37,13 @@ class FlightLog:
     @property
     def mission(self) -> dict[str, Any]:
         """The first ``mission`` metadata record, decoded (empty dict if none)."""
-        for name, values in self.metadata:
-            if name == MISSION:
-                return decode_mission(values)
-        return {}
+        return find_mission(self.metadata)
 
     @property
     def start_unix_ns(self) -> int:
         """Mission start from the metadata, else the first message's log time, else 0."""
-        start = self.mission.get("start_unix_ns")
-        if isinstance(start, int):
-            return start
-        return self.messages[0].log_time_ns if self.messages else 0
+        first = self.messages[0].log_time_ns if self.messages else None
+        return mission_start_unix_ns(self.mission, first)
 
     def t_s(self, msg: LogMessage) -> float:
         """Seconds since mission start of a message."""

@@ -39,7 +39,7 @@ from mcap.stream_reader import StreamReader
 
 from bridge.flightlog.errors import LogFormatError
 from bridge.flightlog.message import ChannelInfo, LogMessage
-from bridge.flightlog.metadata import MISSION, decode_mission
+from bridge.flightlog.metadata import find_mission, mission_start_unix_ns
 
 __all__ = ["LogInfo", "LogReader", "Source"]
 
@@ -68,10 +68,7 @@ class LogInfo:
     @property
     def mission(self) -> dict[str, Any]:
         """The first ``mission`` metadata record, decoded (empty dict if none)."""
-        for name, values in self.metadata:
-            if name == MISSION:
-                return decode_mission(values)
-        return {}
+        return find_mission(self.metadata)
 
     @property
     def first_log_time_ns(self) -> int | None:
@@ -80,11 +77,7 @@ class LogInfo:
     @property
     def start_unix_ns(self) -> int:
         """Mission start from the metadata, else the earliest log time, else 0."""
-        start = self.mission.get("start_unix_ns")
-        if isinstance(start, int):
-            return start
-        first = self.first_log_time_ns
-        return first if first is not None else 0
+        return mission_start_unix_ns(self.mission, self.first_log_time_ns)
 
 
 @dataclass
