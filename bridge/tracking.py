@@ -11,8 +11,12 @@ a measurement is stamped on the team clock and carries where the vehicle was:
   into the same float. Without SYSTEM_TIME a range is not used
   (``no_clock``): ranges on two unrelated boot clocks cannot be ordered.
 - **Where**: the own position at the measurement's time, interpolated in the recent
-  GLOBAL_POSITION_INT samples (``no_position`` if the time is outside them by more
-  than ``POSITION_GAP_S``).
+  GLOBAL_POSITION_INT samples, or the newest one for a range up to ``POSITION_GAP_S``
+  after it. A range later than that waits (at most ``PENDING_MAX`` of them) for the
+  sample that follows it, and is placed between the two when it comes
+  (``on_position``), if they are at most ``BRACKET_MAX_S`` apart: a range source faster
+  than the position stream (a starved bridge, a lagging link) loses nothing.
+  ``no_position`` counts the ranges that could not be placed.
 - **Fusion**: ``RangeExchange`` releases reports ``lag_s`` after they were taken, in
   (time, sysid) order, into ``TargetFilter`` (``bridge.estimation.team_filter``): bridges
   that hear every report within the lag agree bit for bit.
@@ -23,6 +27,7 @@ from __future__ import annotations
 import itertools
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +44,8 @@ Array = NDArray[np.float64]
 TEAM_EPOCH_US = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: keeps stamps ~1e8 s
 POSITION_GAP_S = 0.3  # how far outside the own samples a range may be and still be placed
 HISTORY_S = 5.0
+PENDING_MAX = 64  # ranges later than the newest own position, waiting for the next one
+BRACKET_MAX_S = 1.0  # widest gap between two own positions to place a waiting range in
 
 
 def team_seconds(team_us: int) -> float:
@@ -53,6 +60,14 @@ def peer_report(sysid: int, team_us: int, range_m: float, variance_m2: float,
                 ned_m: tuple[float, float, float]) -> RangeReport:  # fmt: skip
     """A peer's measurement as the exchange takes it (the wire's numbers, unchanged)."""
     return RangeReport(sysid, team_seconds(team_us), ned_m, range_m, variance_m2)
+
+
+class Placed(NamedTuple):
+    """An own range placed where the vehicle was: fused already; to send and to log."""
+
+    report: RangeReport
+    team_us: int  # the report's team-clock stamp, as the wire carries it
+    time_boot_s: float  # the same instant on the autopilot's clock
 
 
 @dataclass(frozen=True)
@@ -84,6 +99,7 @@ class OnboardTracker:
         self._utc_minus_boot_us: int | None = None
         self._last_boot_ms: int | None = None
         self._positions: deque[tuple[float, Array]] = deque()
+        self._pending: deque[tuple[RangeReading, int]] = deque()  # (range, team stamp us)
         self.no_clock = 0
         self.no_position = 0
 
@@ -103,10 +119,31 @@ class OnboardTracker:
         if self._utc_minus_boot_us is None or rebooted:
             self._utc_minus_boot_us = int(time_unix_usec) - int(time_boot_ms) * 1000
 
-    def on_position(self, time_boot_s: float, ned_m: Array) -> None:
-        self._positions.append((time_boot_s, np.asarray(ned_m, dtype=np.float64)))
-        while self._positions and self._positions[0][0] < time_boot_s - HISTORY_S:
-            self._positions.popleft()
+    def on_position(self, time_boot_s: float, ned_m: Array) -> list[Placed]:
+        """A new own position; the waiting ranges it places (to fuse and send, as from
+        :meth:`on_own_range`)."""
+        p = self._positions
+        before = p[-1][0] if p else None
+        if before is not None and time_boot_s < before:  # the autopilot rebooted
+            p.clear()
+            self.no_position += len(self._pending)
+            self._pending.clear()
+            before = None
+        p.append((time_boot_s, np.asarray(ned_m, dtype=np.float64)))
+        while p and p[0][0] < time_boot_s - HISTORY_S:
+            p.popleft()
+        placed = []
+        while self._pending and self._pending[0][0].time_boot_s <= time_boot_s:
+            reading, us = self._pending.popleft()
+            if before is None or time_boot_s - before > BRACKET_MAX_S:
+                self.no_position += 1  # a gap in the positions: where it was is a guess
+                continue
+            q = self.position_at(reading.time_boot_s)
+            if q is None:
+                self.no_position += 1
+                continue
+            placed.append(Placed(self._report(reading, us, q), us, reading.time_boot_s))
+        return placed
 
     def team_us(self, time_boot_ms: int) -> int | None:
         if self._utc_minus_boot_us is None:
@@ -130,17 +167,28 @@ class OnboardTracker:
                 return np.asarray(q0 + w * (q1 - q0))
         return p[0][1]
 
-    def on_own_range(self, reading: RangeReading) -> tuple[RangeReport, int] | None:
-        """The report (and its team stamp in us) to fuse and to send to the peers."""
+    def on_own_range(self, reading: RangeReading) -> Placed | None:
+        """The range placed and fused (to send to the peers and to log); None
+        if it cannot be placed, or not yet (it waits for the next own position)."""
         boot_ms = round(reading.time_boot_s * 1000.0)
         us = self.team_us(boot_ms)
         if us is None:
             self.no_clock += 1
             return None
+        p = self._positions
+        if p and reading.time_boot_s > p[-1][0] + POSITION_GAP_S:
+            if len(self._pending) == PENDING_MAX:
+                self._pending.popleft()
+                self.no_position += 1
+            self._pending.append((reading, us))  # placed by the next own position
+            return None
         q = self.position_at(reading.time_boot_s)
         if q is None:
             self.no_position += 1
             return None
+        return Placed(self._report(reading, us, q), us, reading.time_boot_s)
+
+    def _report(self, reading: RangeReading, us: int, q: Array) -> RangeReport:
         # float32, as the peers receive it (bridge.mavlink.ranges): every bridge fuses
         # the same numbers, the measuring one included.
         report = RangeReport(
@@ -151,7 +199,7 @@ class OnboardTracker:
             variance_m2=_f32(float(range_variance_m2(np.asarray(reading.range_m), self.cfg))),
         )
         self.exchange.add(report)
-        return report, us
+        return report
 
     def on_peer_report(self, report: RangeReport) -> bool:
         return self.exchange.add(report)

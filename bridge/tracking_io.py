@@ -21,7 +21,7 @@ from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.link import UdpLink, parse_url
 from bridge.mavlink.ranges import decode_range, decode_report, encode_report
 from bridge.peer_net import PeerExchange
-from bridge.tracking import Estimate, OnboardTracker, peer_report
+from bridge.tracking import Estimate, OnboardTracker, Placed, peer_report
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +75,8 @@ class TrackingShell:
 
     def on_position(self, time_boot_ms: int, ned_m: Array) -> None:
         if self.tracker is not None:
-            self.tracker.on_position(time_boot_ms / 1000.0, ned_m)
+            for placed in self.tracker.on_position(time_boot_ms / 1000.0, ned_m):
+                self._emit(placed)  # ranges that waited for this position
 
     def on_range_message(self, msg: Any, sim_time_s: float | None = None) -> None:
         """An own DISTANCE_SENSOR: place it, fuse it later, tell the peers, log it."""
@@ -83,9 +84,12 @@ class TrackingShell:
         if reading is None or self.tracker is None:
             return
         done = self.tracker.on_own_range(reading)
-        if done is None:
-            return
-        report, team_us = done
+        if done is not None:
+            self._emit(done)
+
+    def _emit(self, placed: Placed) -> None:
+        """An own range placed: tell the peers, log it (the tracker fuses it)."""
+        report, team_us = placed.report, placed.team_us
         self.ranges_own += 1
         if self._exchange is not None:
             self._exchange.send_message(
@@ -96,7 +100,7 @@ class TrackingShell:
         if self._flog is not None and self.sysid is not None:
             n, e, d = report.vehicle_ned_m
             self._flog.range(
-                reading.time_boot_s, self.sysid, range_m=report.range_m,
+                placed.time_boot_s, self.sysid, range_m=report.range_m,
                 variance_m2=report.variance_m2, north_m=n, east_m=e, down_m=d,
             )  # fmt: skip
         self._wake()

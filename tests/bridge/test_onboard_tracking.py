@@ -23,7 +23,13 @@ from bridge.mavlink.ranges import (
     encode_range,
     encode_report,
 )
-from bridge.tracking import TEAM_EPOCH_US, OnboardTracker, peer_report, team_seconds
+from bridge.tracking import (
+    PENDING_MAX,
+    TEAM_EPOCH_US,
+    OnboardTracker,
+    peer_report,
+    team_seconds,
+)
 
 CFG = MissionConfig(radius_m=30.0)
 UTC0_US = TEAM_EPOCH_US + 3_600_000_000  # the flight starts an hour into the epoch
@@ -69,10 +75,46 @@ def test_a_range_needs_the_team_clock_and_a_position() -> None:
     tr.on_position(10.1, np.array([2.0, 4.0, -10.0]))
     done = tr.on_own_range(RangeReading(10.0, 40.0))
     assert done is not None
-    report, us = done
+    report, us = done.report, done.team_us
+    assert done.time_boot_s == 10.0
     assert us == UTC0_US + 10_000_000 and report.t_s == team_seconds(us)
     assert report.vehicle_ned_m == pytest.approx((1.0, 2.0, -10.0))  # interpolated
     assert report.variance_m2 == pytest.approx(float(range_variance_m2(np.asarray(40.0), CFG)))
+
+
+def test_a_range_after_the_newest_position_waits_for_the_next_one() -> None:
+    """A range source ahead of the position stream (a starved bridge reads a backlog of
+    positions after the ranges): the range waits, and is placed between the two positions
+    around it when the later one comes, not dropped."""
+    tr = _tracker(1)
+    tr.on_system_time(UTC0_US, 0)
+    tr.on_position(9.9, np.array([0.0, 0.0, -10.0]))
+    near = tr.on_own_range(RangeReading(10.1, 40.0))  # within POSITION_GAP_S: at once
+    assert near is not None and near.report.vehicle_ned_m == (0.0, 0.0, -10.0)
+    assert tr.on_own_range(RangeReading(10.5, 41.0)) is None  # 0.6 s ahead: waits
+    assert tr.on_own_range(RangeReading(10.55, 42.0)) is None
+    assert tr.on_position(10.0, np.array([1.0, 2.0, -10.0])) == []  # still ahead
+    placed = tr.on_position(10.6, np.array([7.0, 14.0, -10.0]))
+    assert [p.time_boot_s for p in placed] == [10.5, 10.55]
+    assert placed[0].report.vehicle_ned_m == pytest.approx((6.0, 12.0, -10.0))  # interpolated
+    assert placed[0].team_us == UTC0_US + 10_500_000 and placed[1].report.range_m == 42.0
+    assert tr.no_position == 0
+    assert tr.update(team_seconds(UTC0_US + 11_100_000)) == 3  # all three fused
+
+
+def test_a_waiting_range_is_dropped_over_a_gap_overflow_or_reboot() -> None:
+    tr = _tracker(1)
+    tr.on_system_time(UTC0_US, 0)
+    tr.on_position(20.0, np.array([0.0, 0.0, -10.0]))
+    assert tr.on_own_range(RangeReading(20.5, 40.0)) is None
+    assert tr.on_position(21.5, np.array([5.0, 0.0, -10.0])) == []  # 1.5 s: a guess
+    assert tr.no_position == 1
+    for k in range(PENDING_MAX + 2):  # more than may wait: the oldest go
+        assert tr.on_own_range(RangeReading(30.0 + k * 0.01, 40.0)) is None
+    assert tr.no_position == 3
+    tr.on_position(5.0, np.array([0.0, 0.0, -10.0]))  # the autopilot rebooted
+    assert tr.no_position == 3 + PENDING_MAX
+    assert tr.on_position(40.0, np.array([0.0, 0.0, -10.0])) == []
 
 
 def test_two_boot_clocks_one_team_clock() -> None:
@@ -106,7 +148,7 @@ def test_bridges_exchanging_reports_agree_bit_for_bit_and_find_the_target() -> N
             z = s + math.sqrt(float(range_variance_m2(np.asarray(s), CFG))) * rng.standard_normal()
             done = tr.on_own_range(RangeReading(round(boot * 1000) / 1000.0, round(z * 100) / 100))
             assert done is not None
-            report, us = done
+            report, us = done.report, done.team_us
             pr = decode_report(
                 wire(encode_report(mav[i], us, report.range_m, report.variance_m2,
                                    report.vehicle_ned_m), i + 1)
