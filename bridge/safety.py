@@ -156,6 +156,12 @@ class SafetyMonitor:
         return Verdict.OK
 
     def _why(self, now_s: float, x: SafetyInputs, v: Verdict) -> str:
+        if v is Verdict.TAKEN_OVER and self._our_outage and x.mode == x.offboard_loss_mode:
+            return (
+                f"after our stall the firmware's failsafe keeps the vehicle in {x.mode}, "
+                f"not a mode to resume from (only {x.our_mode} or {x.failsafe_mode}): "
+                "left to the firmware; not commanding any more"
+            )
         if v is Verdict.TAKEN_OVER:
             hint = ""
             if x.mode == x.failsafe_mode:

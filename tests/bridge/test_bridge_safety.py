@@ -124,6 +124,19 @@ def test_failsafe_hold_right_after_our_own_stall_is_our_link_loss(resume: bool) 
     )
 
 
+def test_a_failsafe_we_do_not_resume_from_is_left_to_the_firmware_and_said_so() -> None:
+    """PX4's default offboard-loss action is POSCTL (a descent): after our own stall it is
+    our link loss, and with resume on the bridge still does not fly out of it. It says
+    so, not that a pilot took over."""
+    m = mon(link_timeout_s=3.0, resume_after_link_loss=True)
+    px4 = replace(BASE, offboard_loss_mode="POSCTL")
+    x = replace(px4, heartbeat_at_s=12.0, mode="POSCTL", stalled_at_s=11.0, stall_s=6.0)
+    assert m.evaluate(12.0, x) is Verdict.LINK_LOST
+    assert m.evaluate(12.1, replace(x, heartbeat_at_s=12.1)) is Verdict.TAKEN_OVER
+    assert "keeps the vehicle in POSCTL" in m.events[-1] and "left to the firmware" in m.events[-1]
+    assert "someone else" not in m.events[-1]
+
+
 @pytest.mark.parametrize(
     ("mode", "stalled_at_s"),
     [
