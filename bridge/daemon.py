@@ -582,15 +582,7 @@ class Daemon:
                         MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
                     )
                 )
-            for ev in self.peers.expire(now):
-                if ev.kind == "left":
-                    self.event(
-                        "info",
-                        f"peer {ev.sysid} left: team of {ev.n_team}; "
-                        "still avoided at its last position",
-                    )
-                else:
-                    self.event("info", f"peer {ev.sysid} forgotten: no longer avoided")
+            self._expire_peers(now)
             self._evaluate_safety(now)
             self.signing.step(
                 now,
@@ -600,64 +592,87 @@ class Daemon:
                 send_setup=self._send_setup_signing,
             )
             if self.commanding and not self.ending and not self.machine.done:
-                obs = self.observed()
-                for cmd in self.machine.step(now, obs):
-                    self._spawn(self._run_command(cmd.label, cmd.command, cmd.params))
-                for text in self.machine.events:
-                    self.event("info", f"start-up: {text}")
-                self.machine.events.clear()
-                if self.armed and self.machine.phase in (Phase.CLIMB, Phase.CONTROL):
-                    self.armed_by_us = True
-                if (
-                    self.machine.phase in (Phase.PRESTREAM, Phase.WAIT_EKF)
-                    and self.own_ne_m is not None
-                    and np.hypot(*(self.own_ne_m - self.target_ne_m)) > self.cfg.geofence_radius_m
-                ):
-                    self.machine.abort(
-                        now,
-                        f"vehicle is outside the {self.cfg.geofence_radius_m:g} m geofence "
-                        "around the target before take-off",
-                    )
-                if self.machine.phase is Phase.FAILED and self._fatal is None:
-                    self._fatal = Outcome.STARTUP_FAILED
-                    self._wake.set()
-            fresh = self.stall.mode_known
-            if now - self.last_sent_at_s >= resend_s and self.commanding and fresh:
-                kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
-                sp: tuple[NDArray[np.float64], float] | None = None
-                if kind is SetpointKind.GUIDANCE and self.safety.verdict is Verdict.OK:
-                    sp = self.last_setpoint  # no new sample: re-send the last command
-                if sp is None and kind is not SetpointKind.NONE:
-                    sp = self._compute(now)
-                if sp is not None:
-                    self._send_setpoint(now, *sp)
+                self._startup_step(now)
+            if now - self.last_sent_at_s >= resend_s and self.commanding:
+                self._resend(now)
             self._wake.clear()
             wait_s = tick_s
             if self.commanding:
                 wait_s = min(wait_s, self.last_sent_at_s + resend_s - self.now())
-            wait_wall_s = max(wait_s, 0.0005) / self.time_rate()
-            self.stall.wait_until(woke_at + wait_wall_s)
-            stalls = self.stall.stalls
-            try:
-                with contextlib.suppress(TimeoutError):
-                    async with asyncio.timeout(wait_wall_s):
-                        await self._wake.wait()
-            finally:
-                # Measured here, or by the first read after the stall (_on_link_batch).
-                self._check_stall()
-                self.stall.stop_waiting()
-            if self.stall.stalls != stalls:
-                # The backlog first (each loop pass reads up to 1024 datagrams of it): act
-                # on what is true now, not on what was true before the stall.
-                for _ in range(CATCH_UP_READS + 1):
-                    await asyncio.sleep(0)
-                    if not self.stall.catching_up:
-                        break
-                self.stall.caught_up()  # nothing was queued (a silent link)
+            await self._wait(woke_at, max(wait_s, 0.0005) / self.time_rate())
             woke_at = time.monotonic()
             self.stall.begin(woke_at)
             if self._fatal is not None:
                 return
+
+    def _expire_peers(self, now: float) -> None:
+        for ev in self.peers.expire(now):
+            if ev.kind == "left":
+                self.event(
+                    "info",
+                    f"peer {ev.sysid} left: team of {ev.n_team}; "
+                    "still avoided at its last position",
+                )
+            else:
+                self.event("info", f"peer {ev.sysid} forgotten: no longer avoided")
+
+    def _startup_step(self, now: float) -> None:
+        """One step of the start-up machine: its commands, its events, its failures."""
+        for cmd in self.machine.step(now, self.observed()):
+            self._spawn(self._run_command(cmd.label, cmd.command, cmd.params))
+        for text in self.machine.events:
+            self.event("info", f"start-up: {text}")
+        self.machine.events.clear()
+        if self.armed and self.machine.phase in (Phase.CLIMB, Phase.CONTROL):
+            self.armed_by_us = True
+        if (
+            self.machine.phase in (Phase.PRESTREAM, Phase.WAIT_EKF)
+            and self.own_ne_m is not None
+            and np.hypot(*(self.own_ne_m - self.target_ne_m)) > self.cfg.geofence_radius_m
+        ):
+            self.machine.abort(
+                now,
+                f"vehicle is outside the {self.cfg.geofence_radius_m:g} m geofence "
+                "around the target before take-off",
+            )
+        if self.machine.phase is Phase.FAILED and self._fatal is None:
+            self._fatal = Outcome.STARTUP_FAILED
+            self._wake.set()
+
+    def _resend(self, now: float) -> None:
+        """No own position came for a resend period: keep the stream alive."""
+        if not self.stall.mode_known:
+            return
+        kind = SetpointKind.CLIMB if self.ending else self.machine.setpoint_kind()
+        sp: tuple[NDArray[np.float64], float] | None = None
+        if kind is SetpointKind.GUIDANCE and self.safety.verdict is Verdict.OK:
+            sp = self.last_setpoint  # no new sample: re-send the last command
+        if sp is None and kind is not SetpointKind.NONE:
+            sp = self._compute(now)
+        if sp is not None:
+            self._send_setpoint(now, *sp)
+
+    async def _wait(self, woke_at: float, wait_wall_s: float) -> None:
+        """Sleep until woken or ``wait_wall_s`` has passed; after a stall, let the link
+        read its backlog before the loop goes on (bridge/stalls.py)."""
+        self.stall.wait_until(woke_at + wait_wall_s)
+        stalls = self.stall.stalls
+        try:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(wait_wall_s):
+                    await self._wake.wait()
+        finally:
+            # Measured here, or by the first read after the stall (_on_link_batch).
+            self._check_stall()
+            self.stall.stop_waiting()
+        if self.stall.stalls != stalls:
+            # The backlog first (each loop pass reads up to 1024 datagrams of it): act
+            # on what is true now, not on what was true before the stall.
+            for _ in range(CATCH_UP_READS + 1):
+                await asyncio.sleep(0)
+                if not self.stall.catching_up:
+                    break
+            self.stall.caught_up()  # nothing was queued (a silent link)
 
     async def _peer_loop(self) -> None:
         while True:
