@@ -124,8 +124,10 @@ class OnboardTracker:
         :meth:`on_own_range`)."""
         p = self._positions
         before = p[-1][0] if p else None
-        if before is not None and time_boot_s < before:  # the autopilot rebooted
-            p.clear()
+        if before is not None and time_boot_s <= before:
+            if before - time_boot_s <= HISTORY_S:
+                return []  # duplicated or reordered on the link: keep the history in order
+            p.clear()  # the autopilot rebooted: its clock starts again
             self.no_position += len(self._pending)
             self._pending.clear()
             before = None

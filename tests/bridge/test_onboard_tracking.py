@@ -94,6 +94,8 @@ def test_a_range_after_the_newest_position_waits_for_the_next_one() -> None:
     assert tr.on_own_range(RangeReading(10.5, 41.0)) is None  # 0.6 s ahead: waits
     assert tr.on_own_range(RangeReading(10.55, 42.0)) is None
     assert tr.on_position(10.0, np.array([1.0, 2.0, -10.0])) == []  # still ahead
+    assert tr.on_position(9.95, np.array([9.0, 9.0, -10.0])) == []  # reordered: ignored
+    assert tr.on_position(10.0, np.array([9.0, 9.0, -10.0])) == []  # duplicated: ignored
     placed = tr.on_position(10.6, np.array([7.0, 14.0, -10.0]))
     assert [p.time_boot_s for p in placed] == [10.5, 10.55]
     assert placed[0].report.vehicle_ned_m == pytest.approx((6.0, 12.0, -10.0))  # interpolated
@@ -114,7 +116,9 @@ def test_a_waiting_range_is_dropped_over_a_gap_overflow_or_reboot() -> None:
     assert tr.no_position == 3
     tr.on_position(5.0, np.array([0.0, 0.0, -10.0]))  # the autopilot rebooted
     assert tr.no_position == 3 + PENDING_MAX
-    assert tr.on_position(40.0, np.array([0.0, 0.0, -10.0])) == []
+    tr.on_position(5.1, np.array([1.0, 0.0, -10.0]))
+    after = tr.on_own_range(RangeReading(5.05, 40.0))  # placed on the new clock's samples
+    assert after is not None and after.report.vehicle_ned_m == pytest.approx((0.5, 0.0, -10.0))
 
 
 def test_two_boot_clocks_one_team_clock() -> None:
