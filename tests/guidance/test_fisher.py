@@ -61,7 +61,8 @@ def test_team_fim_is_symmetric_psd_and_eq9_holds(q: np.ndarray) -> None:
     m = team_fim(q, x, CFG)
     np.testing.assert_allclose(m, m.T, atol=1e-15)
     assert np.min(np.linalg.eigvalsh(m)) >= -1e-12 * max(1.0, np.max(np.abs(m)))
-    det_direct = np.linalg.det(m)
+    with np.errstate(divide="ignore"):  # one vehicle's FIM is singular: LU meets a 0 pivot
+        det_direct = np.linalg.det(m)
     scale = max(1e-12, float(np.trace(m)) ** 2)
     assert abs(fim_det(q, x, CFG) - det_direct) <= 1e-9 * scale
     assert abs(fim_det_pairs(q, x, CFG) - det_direct) <= 1e-9 * scale
@@ -72,7 +73,8 @@ def test_eta_d_equals_four_det_over_sum_alpha_squared(q: np.ndarray) -> None:
     x = np.zeros(2)
     r = np.hypot(q[:, 0], q[:, 1])
     s = info_weight(r, CFG).sum()
-    expected = 4.0 * np.linalg.det(team_fim(q, x, CFG)) / s**2
+    with np.errstate(divide="ignore"):  # two vehicles in line with the target: singular
+        expected = 4.0 * np.linalg.det(team_fim(q, x, CFG)) / s**2
     assert abs(float(eta_d(q, x, CFG)) - expected) < 1e-9
     assert 0.0 <= float(eta_d(q, x, CFG)) <= 1.0
 
