@@ -253,8 +253,9 @@ class Daemon:
         newest own position. Never on a sample older than the rest of the backlog: after
         a stall, the oldest datagrams come first, and acting on each in turn would command
         from what was true before the stall (a mode the firmware has since left)."""
-        self.stall.begin(time.monotonic())
-        self._check_stall()
+        wall = time.monotonic()
+        self.stall.begin(wall)  # what this read decides dates from here
+        self._check_stall(wall)
         link = self.link
         if dropped and self.sysid is not None and isinstance(link, UdpLink):
             # Dropped while we stalled: the newest, so the mode we know may be stale.
@@ -276,8 +277,8 @@ class Daemon:
             self._control_due = False
             self._control(self.now())
 
-    def _check_stall(self) -> None:
-        late_s = self.stall.judge(time.monotonic(), self.now(), self.time_rate())
+    def _check_stall(self, wall_s: float) -> None:
+        late_s = self.stall.judge(wall_s, self.now(), self.time_rate())
         if late_s is not None:
             # Nothing we send goes out meanwhile: worth knowing when a watchdog trips.
             self.event("warning", f"event loop stalled for {late_s:.2f} s wall (CPU?)")
@@ -426,13 +427,22 @@ class Daemon:
         )
 
     # -- send -------------------------------------------------------------------------------
-    def send_msg(self, msg: Any, *, secret: bool = False) -> None:
+    def send_msg(self, msg: Any, *, secret: bool = False, setpoint: bool = False) -> bool:
         """Send to the autopilot (signed when we have a key); ``secret``: not into the
-        flight log (SETUP_SIGNING carries the key in the clear)."""
+        flight log (SETUP_SIGNING carries the key in the clear). A ``setpoint`` decided
+        before a stall is not sent, and False returned (bridge/stalls.py, rule 3): judged
+        after encoding, the instant before the socket, so that a stop during the encoding
+        is caught too. One that reached the socket across a stall is counted."""
         data = self.tx.encode(msg)
+        checked = time.monotonic()
+        if setpoint and self.stall.decided_before_stall(checked):
+            return False
         sent = self.link.send(data)
+        if setpoint and self.stall.sent_across_stall(checked, time.monotonic()):
+            self.event("warning", "a setpoint was sent across a stall: it may have gone out late")
         if sent and self._flog is not None and self.sysid is not None and not secret:
             self._flog.mavlink(self.sysid, self.sim_time_s(), "out", data)
+        return True
 
     def _send_setup_signing(self, signing: LinkSigning) -> None:
         assert self.sysid is not None
@@ -446,12 +456,6 @@ class Daemon:
         # clock estimate read again ms later is, at 10x, tens of ms further on).
         t = self._step_at_s if self._step_at_s is not None else self.sim_time_s()
         self._step_at_s = None
-        if self.stall.decided_before_stall(time.monotonic()):
-            # The process froze between the decision and here (SIGSTOP, a starved CPU).
-            # Seen once in 7 whole-suite runs: a frozen bridge's first act on thawing
-            # took PX4 out of its failsafe.
-            self.event("warning", "a setpoint decided before a stall was not sent")
-            return
         if self.sysid is None:
             return
         tb = int(t * 1000) & 0xFFFFFFFF
@@ -460,7 +464,13 @@ class Daemon:
             0, 0, 0, float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2]),
             0, 0, 0, float(yaw_rad), 0,
         )  # fmt: skip
-        self.send_msg(msg)
+        if not self.send_msg(msg, setpoint=True):
+            # The process froze between the decision and the socket (SIGSTOP, a starved
+            # CPU). Seen in whole-suite runs: a frozen bridge's first act on thawing took
+            # PX4 out of its failsafe (once in 7 runs before this check, once in 10 with
+            # it made before the encoding).
+            self.event("warning", "a setpoint decided before a stall was not sent")
+            return
         self.last_setpoint = (vel_ned_m_s, yaw_rad)
         self.last_sent_at_s = now
         self.setpoints_sent += 1
@@ -599,8 +609,7 @@ class Daemon:
             wait_s = tick_s
             if self.commanding:
                 wait_s = min(wait_s, self.last_sent_at_s + resend_s - self.now())
-            await self._wait(woke_at, max(wait_s, 0.0005) / self.time_rate())
-            woke_at = time.monotonic()
+            woke_at = await self._wait(woke_at, max(wait_s, 0.0005) / self.time_rate())
             self.stall.begin(woke_at)
             if self._fatal is not None:
                 return
@@ -652,18 +661,22 @@ class Daemon:
         if sp is not None:
             self._send_setpoint(now, *sp)
 
-    async def _wait(self, woke_at: float, wait_wall_s: float) -> None:
+    async def _wait(self, woke_at: float, wait_wall_s: float) -> float:
         """Sleep until woken or ``wait_wall_s`` has passed; after a stall, let the link
-        read its backlog before the loop goes on (bridge/stalls.py)."""
+        read its backlog first (bridge/stalls.py). Returns the wall time the next unit of
+        work begins at: the very reading the stall was judged by, so that a stop between
+        the two is not missed (a stop after it is the send check's)."""
         self.stall.wait_until(woke_at + wait_wall_s)
         stalls = self.stall.stalls
+        woke = math.inf
         try:
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(wait_wall_s):
                     await self._wake.wait()
         finally:
-            # Measured here, or by the first read after the stall (_on_link_batch).
-            self._check_stall()
+            # Judged here, or by the first read after the stall (_on_link_batch).
+            woke = time.monotonic()
+            self._check_stall(woke)
             self.stall.stop_waiting()
         if self.stall.stalls != stalls:
             # The backlog first (each loop pass reads up to 1024 datagrams of it): act
@@ -673,6 +686,8 @@ class Daemon:
                 if not self.stall.catching_up:
                     break
             self.stall.caught_up()  # nothing was queued (a silent link)
+            woke = time.monotonic()
+        return woke
 
     async def _peer_loop(self) -> None:
         while True:
@@ -741,7 +756,8 @@ class Daemon:
         st = self.stall
         return (
             f"end: {self.setpoints_sent} setpoints sent, {st.stale_setpoints} not sent "
-            f"(decided before a stall); {st.stalls} stalls; autopilot link: "
+            f"(decided before a stall), {st.sent_across} sent across a stall; "
+            f"{st.stalls} stalls; autopilot link: "
             f"{self.link.send_errors} writes refused or cut short, "
             f"{getattr(self.link, 'dropped', 0)} datagrams dropped by the kernel"
         )

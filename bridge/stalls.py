@@ -14,7 +14,11 @@ commanding out of its pre-stall state (docs/bridge.md, "Safety rules"):
 3. **Decisions expire.** Each unit of work (a link read, a tick) notes when it began
    (:meth:`StallGuard.begin`). A setpoint that reaches the socket more than
    :data:`STALL_REPORT_S` of wall time after its unit began was decided before a stall,
-   and is not sent (:meth:`StallGuard.decided_before_stall`).
+   and is not sent (:meth:`StallGuard.decided_before_stall`). The check is made after
+   encoding, right before the socket, and the tick's unit begins at the very clock
+   reading its stall check used, so a stop anywhere is caught by one or the other,
+   except in the few microseconds between that check and the system call; what those
+   let through is counted (:meth:`StallGuard.sent_across_stall`).
 4. **Lost datagrams hide the mode.** When the kernel dropped autopilot datagrams soon
    after a stall (the receive buffer was full), the dropped ones are the newest, so the
    mode the bridge knows may be stale. It sends no setpoint until a HEARTBEAT queued
@@ -48,6 +52,7 @@ class StallGuard:
         self.stalled_at_s: float | None = None  # when the last stall was judged (own clock)
         self.stall_s = 0.0  # how long it lasted (own clock)
         self.stale_setpoints = 0  # setpoints not sent: decided before a stall
+        self.sent_across = 0  # setpoints whose send a stall interrupted (they may be late)
         self._due_wall_s = math.inf  # when the tick loop is due to wake
         self._began_wall_s = wall_s  # when the unit of work now running began
         self._reads: int | None = None  # reads since a stall while catching up, or None
@@ -105,6 +110,15 @@ class StallGuard:
         if wall_s - self._began_wall_s <= STALL_REPORT_S:
             return False
         self.stale_setpoints += 1
+        return True
+
+    def sent_across_stall(self, checked_wall_s: float, sent_wall_s: float) -> bool:
+        """True (and counted) when a stall fell between the check above and the socket:
+        the setpoint may have left after the stall. The window is a few microseconds of
+        the interpreter; this counts what it lets through."""
+        if sent_wall_s - checked_wall_s <= STALL_REPORT_S:
+            return False
+        self.sent_across += 1
         return True
 
     # -- rule 4: lost datagrams hide the mode -------------------------------------------------
