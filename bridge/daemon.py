@@ -430,16 +430,20 @@ class Daemon:
     def send_msg(self, msg: Any, *, secret: bool = False, setpoint: bool = False) -> bool:
         """Send to the autopilot (signed when we have a key); ``secret``: not into the
         flight log (SETUP_SIGNING carries the key in the clear). A ``setpoint`` decided
-        before a stall is not sent, and False returned (bridge/stalls.py, rule 3): judged
-        after encoding, the instant before the socket, so that a stop during the encoding
-        is caught too. One that reached the socket across a stall is counted."""
+        before a stall is not sent, and False returned (bridge/stalls.py, rule 3): the link
+        judges it the instant before its system call, so that a stop during the encoding
+        is caught too. One whose send a stall interrupted is counted."""
         data = self.tx.encode(msg)
-        checked = time.monotonic()
-        if setpoint and self.stall.decided_before_stall(checked):
-            return False
-        sent = self.link.send(data)
-        if setpoint and self.stall.sent_across_stall(checked, time.monotonic()):
-            self.event("warning", "a setpoint was sent across a stall: it may have gone out late")
+        if not setpoint:
+            sent = self.link.send(data)
+        else:
+            late = self.link.late_drops
+            sent = self.link.send(data, not_after_s=self.stall.send_deadline())
+            if self.link.late_drops != late:
+                self.stall.dropped_stale()
+                return False
+            if self.stall.sent(time.monotonic()):
+                self.event("warning", "a setpoint was sent across a stall: it may have left late")
         if sent and self._flog is not None and self.sysid is not None and not secret:
             self._flog.mavlink(self.sysid, self.sim_time_s(), "out", data)
         return True

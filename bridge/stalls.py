@@ -14,11 +14,11 @@ commanding out of its pre-stall state (docs/bridge.md, "Safety rules"):
 3. **Decisions expire.** Each unit of work (a link read, a tick) notes when it began
    (:meth:`StallGuard.begin`). A setpoint that reaches the socket more than
    :data:`STALL_REPORT_S` of wall time after its unit began was decided before a stall,
-   and is not sent (:meth:`StallGuard.decided_before_stall`). The check is made after
-   encoding, right before the socket, and the tick's unit begins at the very clock
-   reading its stall check used, so a stop anywhere is caught by one or the other,
-   except in the few microseconds between that check and the system call; what those
-   let through is counted (:meth:`StallGuard.sent_across_stall`).
+   and is not sent (:meth:`StallGuard.send_deadline`, checked by the link the instant
+   before its system call). The tick's unit begins at the very clock reading its stall
+   check used, so a stop anywhere is caught by one or the other, except in the
+   interpreter's microsecond between the link's check and the system call; sends that
+   a stall interrupted are counted (:meth:`StallGuard.sent`).
 4. **Lost datagrams hide the mode.** When the kernel dropped autopilot datagrams soon
    after a stall (the receive buffer was full), the dropped ones are the newest, so the
    mode the bridge knows may be stale. It sends no setpoint until a HEARTBEAT queued
@@ -104,19 +104,30 @@ class StallGuard:
         """A unit of work (a link read, a tick) begins: what it decides dates from now."""
         self._began_wall_s = wall_s
 
+    def send_deadline(self) -> float:
+        """The wall time after which a setpoint of the unit now running is not sent: the
+        link compares it with the clock the instant before its system call."""
+        return self._began_wall_s + STALL_REPORT_S
+
     def decided_before_stall(self, wall_s: float) -> bool:
         """True (and counted) when a setpoint about to be sent at ``wall_s`` was decided
         before a stall: do not send it."""
-        if wall_s - self._began_wall_s <= STALL_REPORT_S:
+        if wall_s <= self.send_deadline():
             return False
         self.stale_setpoints += 1
         return True
 
-    def sent_across_stall(self, checked_wall_s: float, sent_wall_s: float) -> bool:
-        """True (and counted) when a stall fell between the check above and the socket:
-        the setpoint may have left after the stall. The window is a few microseconds of
-        the interpreter; this counts what it lets through."""
-        if sent_wall_s - checked_wall_s <= STALL_REPORT_S:
+    def dropped_stale(self) -> None:
+        """The link dropped a setpoint past its :meth:`send_deadline`."""
+        self.stale_setpoints += 1
+
+    def sent(self, after_wall_s: float) -> bool:
+        """A setpoint passed the link's deadline check and was sent; True (and counted)
+        when the clock read after the send is later than the deadline by more than a
+        stall: one fell between the check and here, mostly inside the system call (the
+        datagram left before it), else in the interpreter's microsecond before it (the
+        datagram left after it). This counts both."""
+        if after_wall_s - self.send_deadline() <= STALL_REPORT_S:
             return False
         self.sent_across += 1
         return True

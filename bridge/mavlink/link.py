@@ -29,10 +29,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import os
 import socket
 import struct
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -163,6 +165,7 @@ class UdpLink:
         self.drains = 0
         self.drained = True  # the last wake-up emptied the socket
         self.send_errors = 0
+        self.late_drops = 0  # sends past their not_after_s
 
     def lock(self, addr: tuple[str, int]) -> None:
         """Hear and answer only ``addr`` from now on (``udpin``; ``udpout`` is fixed)."""
@@ -233,13 +236,19 @@ class UdpLink:
             self.remote = addr
         self._on_data(data, addr)
 
-    def send(self, data: bytes) -> bool:
+    def send(self, data: bytes, not_after_s: float = math.inf) -> bool:
         """Send one datagram; False if no far end is known yet (udpin before any input),
-        or the kernel refused it (counted in ``send_errors``)."""
-        if self._sock is None or self.remote is None:
+        the kernel refused it (counted in ``send_errors``), or the monotonic clock is past
+        ``not_after_s`` (counted in ``late_drops``), judged the instant before the system
+        call: what was decided before a stall of this process stays unsent."""
+        sock, remote = self._sock, self.remote
+        if sock is None or remote is None:
             return False
         try:
-            self._sock.sendto(data, self.remote)
+            if time.monotonic() > not_after_s:
+                self.late_drops += 1
+                return False
+            sock.sendto(data, remote)
         except OSError as exc:  # full send buffer, far end gone (ICMP): a lost datagram
             self.send_errors += 1
             log.debug("udp send: %s", exc)
@@ -275,6 +284,7 @@ class TcpLink:
         self.remote = (spec.host, spec.port)
         self.connected = asyncio.Event()
         self.send_errors = 0  # never: the stream buffers what it cannot write yet
+        self.late_drops = 0
 
     async def start(self) -> None:
         self._task = asyncio.create_task(self._run(), name=f"tcp {self.spec}")
@@ -306,10 +316,15 @@ class TcpLink:
                 writer.close()
             await asyncio.sleep(self._reconnect_s)
 
-    def send(self, data: bytes) -> bool:
-        if self._writer is None or self._writer.is_closing():
+    def send(self, data: bytes, not_after_s: float = math.inf) -> bool:
+        """As :meth:`UdpLink.send`; the stream buffers what it cannot write yet."""
+        writer = self._writer
+        if writer is None or writer.is_closing():
             return False
-        self._writer.write(data)
+        if time.monotonic() > not_after_s:
+            self.late_drops += 1
+            return False
+        writer.write(data)
         return True
 
     async def close(self) -> None:
@@ -339,6 +354,7 @@ class SerialLink:
         self._fd: int | None = None
         self.remote = (spec.host, spec.port)
         self.send_errors = 0  # writes refused or cut short
+        self.late_drops = 0
 
     async def start(self) -> None:
         import termios
@@ -376,11 +392,16 @@ class SerialLink:
             if self._on_batch is not None:
                 self._on_batch(0)
 
-    def send(self, data: bytes) -> bool:
-        if self._fd is None:
+    def send(self, data: bytes, not_after_s: float = math.inf) -> bool:
+        """As :meth:`UdpLink.send`; a write that would block is dropped and counted."""
+        fd = self._fd
+        if fd is None:
+            return False
+        if time.monotonic() > not_after_s:
+            self.late_drops += 1
             return False
         try:
-            written = os.write(self._fd, data)
+            written = os.write(fd, data)
         except (BlockingIOError, OSError):
             written = 0
         if written < len(data):

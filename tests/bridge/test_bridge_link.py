@@ -7,6 +7,7 @@ import contextlib
 import os
 import socket
 import sys
+import time
 
 import pytest
 
@@ -38,6 +39,12 @@ def test_udpin_answers_whoever_spoke_last() -> None:
         assert link.send(b"reply")
         async with asyncio.timeout(2):
             assert await replies.get() == b"reply"
+        # Past its deadline a datagram is not sent, and counted; before it, it is.
+        assert not link.send(b"late", not_after_s=time.monotonic() - 1.0)
+        assert link.late_drops == 1
+        assert link.send(b"in time", not_after_s=time.monotonic() + 60.0)
+        async with asyncio.timeout(2):
+            assert await replies.get() == b"in time"
         t.close()
         await link.close()
 

@@ -124,7 +124,10 @@ def test_no_stall_no_recent_stall() -> None:
 
 
 def test_a_send_a_stall_interrupted_is_counted() -> None:
-    g = StallGuard(wall_s=0.0)
-    assert not g.sent_across_stall(checked_wall_s=5.0, sent_wall_s=5.0 + STALL_REPORT_S)
-    assert g.sent_across_stall(checked_wall_s=5.0, sent_wall_s=8.0)
+    g = StallGuard(wall_s=5.0)
+    assert g.send_deadline() == 5.0 + STALL_REPORT_S
+    assert not g.sent(after_wall_s=g.send_deadline() + STALL_REPORT_S)
+    assert g.sent(after_wall_s=8.0)
     assert g.sent_across == 1
+    g.dropped_stale()
+    assert g.stale_setpoints == 1
