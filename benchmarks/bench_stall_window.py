@@ -9,8 +9,9 @@ without ``--resume`` re-sending setpoints at ``--resend-rate`` (simulated Hz: 20
 1000 a wall second), so that the daemon is inside its send path as often as possible.
 Each cycle starts a bridge, which takes the vehicle (off the ground the first time, out
 of the hold afterwards), waits for 1 s of wall time in OFFBOARD, then a random 0 to
-50 ms, SIGSTOPs the bridge for 0.6 s of wall time (3 s simulated: the failsafe takes the
-vehicle), SIGCONTs it and watches 0.4 s more. A bridge that acts on what it knew before
+50 ms and a random part of a millisecond (spun, not slept), SIGSTOPs the bridge for
+0.6 s of wall time (3 s simulated: the failsafe takes the vehicle), SIGCONTs it and
+watches 0.4 s more. A bridge that acts on what it knew before
 its stall sends a setpoint, and PX4's mode fallback, which the mock models, clears at
 the first setpoint: "offboard signal back" in the mock's log. The correct bridge reads
 the hold in its backlog and sends nothing. The cycle ends with SIGTERM.
@@ -104,6 +105,13 @@ def main() -> None:
                 wait_for(lambda: gcs.mode(1, "px4") == "OFFBOARD", 30, "OFFBOARD")
                 time.sleep(1.0 + rng.uniform(0.0, 0.05))
                 mark = mock_log.stat().st_size
+                # The kernel fires timers that fall within 50 us together, so a stop sent
+                # on waking from a sleep lands a fixed time into the bridge's own wake-up
+                # (at --resend-rate 200, one every wall millisecond): spin a random part
+                # of a millisecond first, so that the stop falls anywhere in it.
+                spin_until = time.perf_counter() + rng.uniform(0.0, 1e-3)
+                while time.perf_counter() < spin_until:
+                    pass
                 bridge.send_signal(signal.SIGSTOP)
                 time.sleep(STALL_WALL_S)
                 failsafe = gcs.mode(1, "px4") == "AUTO.LOITER"
