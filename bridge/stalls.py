@@ -109,14 +109,6 @@ class StallGuard:
         link compares it with the clock the instant before its system call."""
         return self._began_wall_s + STALL_REPORT_S
 
-    def decided_before_stall(self, wall_s: float) -> bool:
-        """True (and counted) when a setpoint about to be sent at ``wall_s`` was decided
-        before a stall: do not send it."""
-        if wall_s <= self.send_deadline():
-            return False
-        self.stale_setpoints += 1
-        return True
-
     def dropped_stale(self) -> None:
         """The link dropped a setpoint past its :meth:`send_deadline`."""
         self.stale_setpoints += 1

@@ -72,24 +72,18 @@ def test_a_silent_link_ends_the_catch_up() -> None:
     assert not g.catching_up and g.read(drained=False)
 
 
-@given(
-    began=st.floats(0.0, 1e6),
-    delay=st.floats(0.0, 100.0),
-)
-def test_a_decision_expires_only_after_the_report_threshold(began: float, delay: float) -> None:
-    g = StallGuard(wall_s=0.0)
+@given(began=st.floats(0.0, 1e6), late=st.floats(0.0, 1e6))
+def test_a_unit_of_work_may_send_until_the_report_threshold(began: float, late: float) -> None:
+    g = StallGuard(wall_s=late)
     g.begin(began)
-    stale = g.decided_before_stall(began + delay)
-    assert stale == (began + delay - began > STALL_REPORT_S)
-    assert g.stale_setpoints == int(stale)
+    assert g.send_deadline() == began + STALL_REPORT_S  # whenever the guard was made
 
 
-def test_a_new_unit_of_work_renews_the_decision() -> None:
+def test_a_new_unit_of_work_renews_the_deadline() -> None:
     g = StallGuard(wall_s=0.0)
-    assert g.decided_before_stall(3.0)  # decided at 0, sent at 3: dropped
+    assert g.send_deadline() == STALL_REPORT_S
     g.begin(3.0)
-    assert not g.decided_before_stall(3.1)
-    assert g.stale_setpoints == 1
+    assert g.send_deadline() == 3.0 + STALL_REPORT_S
 
 
 def test_drops_soon_after_a_stall_hold_until_a_heartbeat_after_the_backlog() -> None:
