@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from bridge_fleet import BIN, HOME, GcsListener, Mission, Sample, default_mission
+from bridge_fleet import BIN, HOME, GcsListener, Mission, Sample, default_mission, wait_for
 
 from bridge.mavlink.autopilots import AUTOPILOTS
 from bridge.mavlink.codec import MavlinkCodec
@@ -27,6 +27,9 @@ from bridge.mavlink.link import parse_url
 from sitl.firmware import ENV_VARS, FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
 from sitl.plan import watchdog_args
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
+
+MAV_CMD_REQUEST_MESSAGE = 512
+MAVLINK_MSG_ID_SYSTEM_TIME = 2
 
 
 def build_or_skip(sim: str) -> Path:
@@ -42,6 +45,8 @@ class TcpWatcher:
     def __init__(self, ports: dict[int, int]) -> None:
         self.samples: dict[int, list[Sample]] = {}
         self.modes: dict[int, tuple[int, int]] = {}
+        #: sysid -> (command, how many of its samples had arrived before the COMMAND_ACK)
+        self.acks: dict[int, list[tuple[int, int]]] = {}
         self.lock = threading.Lock()
         self._socks: dict[int, socket.socket] = {}
         self._stop = False
@@ -85,6 +90,9 @@ class TcpWatcher:
                 )  # fmt: skip
             elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 self.modes[sysid] = (int(msg.base_mode), int(msg.custom_mode))
+            elif kind == "COMMAND_ACK":
+                count = len(self.samples.get(sysid, []))
+                self.acks.setdefault(sysid, []).append((int(msg.command), count))
 
     def send_command(self, sysid: int, command: int, *params: float) -> None:
         codec = MavlinkCodec(250, 190, datagram=False)
@@ -192,6 +200,27 @@ class SitlTeam:
         with self.watcher.lock:
             s = self.watcher.samples.get(self.sysid(i))
             return s[-1] if s else None
+
+    def clock_after_now(self, i: int, timeout_s: float = 20.0) -> float:
+        """A reading of vehicle ``i``'s own clock (s) that is later than this call, however
+        late this test reads: the first position the vehicle sent after it answered a
+        request sent now (one TCP stream keeps the vehicle's order). On a loaded machine
+        the newest sample read can be a second of wall time old, 8 s of ArduPilot's at 8x,
+        so only this bounds the vehicle's clock from above. ArduPilot's SERIAL1 only."""
+        assert self.sim == "ardupilot", "needs the TCP watcher's ordered stream"
+        sysid = self.sysid(i)
+        with self.watcher.lock:
+            seen = len(self.watcher.acks.get(sysid, []))
+        self.watcher.send_command(sysid, MAV_CMD_REQUEST_MESSAGE, MAVLINK_MSG_ID_SYSTEM_TIME)
+
+        def first_after_ack() -> float | None:
+            with self.watcher.lock:
+                acks = self.watcher.acks.get(sysid, [])[seen:]
+                counts = [k for cmd, k in acks if cmd == MAV_CMD_REQUEST_MESSAGE]
+                later = self.watcher.samples.get(sysid, [])[counts[0] :] if counts else []
+            return later[0].t_s if later else None
+
+        return float(wait_for(first_after_ack, timeout_s, f"vehicle {i}'s clock after now"))
 
     def samples_after(self, i: int, t_s: float) -> list[Sample]:
         with self.watcher.lock:

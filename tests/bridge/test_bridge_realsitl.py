@@ -97,6 +97,8 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
     team.signal("bridge0", signal.SIGKILL)
     team.send_command(1, MAV_CMD_DO_SET_MODE, *ap.set_mode_params(ap.hold_mode))
     team.signal("bridge2", signal.SIGTERM)
+    # ``killed_at`` bounds the kill in vehicle 0's clock from below, this from above.
+    killed_by = team.clock_after_now(0) if team.sim == "ardupilot" else math.inf
 
     # Vehicle 2: the end action, confirmed in HEARTBEAT, and a clean exit.
     assert team.procs["bridge2"].wait(15) == 0, team.log("bridge2")
@@ -146,8 +148,10 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
         descent = left.rel_alt_m - team.samples_after(0, left.t_s + 4.0)[0].rel_alt_m
         assert descent > 1.0, f"the failsafe descends ({descent:.2f} m in 4 s)"
     else:
-        # It keeps the last velocity until GUID_TIMEOUT, then brakes to a stop.
-        t_stop = killed_at.t_s + GUID_TIMEOUT_S + 4.0
+        # It keeps the last velocity until GUID_TIMEOUT, then brakes to a stop. Flying on
+        # is judged from the kill's lower bound, the stop from its upper one (at 8x, the
+        # half second this test may read late on a loaded machine is 4 s of ArduPilot's).
+        t_stop = killed_by + GUID_TIMEOUT_S + 4.0
         wait_for(
             lambda: (s := team.latest(0)) is not None and s.t_s > t_stop + 2.0,
             30,

@@ -13,7 +13,11 @@ from bridge.guidance import MissionConfig
 from sitl import cli, parallel, sweep
 from sitl.batch import simulate
 
-SMALL = ["--vehicles", "3,5", "--seeds", "0:6", "--duration", "60"]
+# Four seeds (every batch splits, and --chunk 1 gives one task a seed) and 30 s: enough
+# for records that differ from run to run in every float; the test sweeps eight times,
+# which at 6 seeds and 60 s took over its 120 s under a loaded CI machine.
+SEEDS = 4
+SMALL = ["--vehicles", "3,5", "--seeds", f"0:{SEEDS}", "--duration", "30"]
 
 # One Dask cluster for the module, on one xdist worker.
 pytestmark = pytest.mark.xdist_group("sweep-parallel")
@@ -58,7 +62,7 @@ def test_workers_and_dask_give_the_serial_records(
 ) -> None:
     argv = [*SMALL, "--method", methods, "--dynamics", dynamics, "--json"]
     serial = run_sweep(*argv)
-    assert len(serial.splitlines()) == len(methods.split(",")) * 2 * 6
+    assert len(serial.splitlines()) == len(methods.split(",")) * 2 * SEEDS
     assert run_sweep(*argv, "--workers", "2") == serial
     assert run_sweep(*argv, "--workers", "2", "--chunk", "1") == serial
     assert run_sweep(*argv, "--scheduler", scheduler) == serial
