@@ -1,5 +1,6 @@
 """Whole processes: mock autopilots and nf-bridge daemons over real UDP, judged from the
-GLOBAL_POSITION_INT the mock streams to its GCS port. Simulation at --speed 10."""
+GLOBAL_POSITION_INT the mock streams to its GCS port. Simulation at --speed 10 (the team of
+five at 4)."""
 
 from __future__ import annotations
 
@@ -29,8 +30,10 @@ def fleet_factory(tmp_path: Path) -> Iterator[list[Fleet]]:
         f.close()
 
 
-def make(fleets: list[Fleet], tmp: Path, n: int, personality: str = "px4") -> Fleet:
-    f = Fleet(n, personality, speed=10.0, tmp=tmp)
+def make(
+    fleets: list[Fleet], tmp: Path, n: int, personality: str = "px4", speed: float = 10.0
+) -> Fleet:
+    f = Fleet(n, personality, speed=speed, tmp=tmp)
     fleets.append(f)
     return f
 
@@ -46,7 +49,11 @@ def in_control(f: Fleet, sysid: int, personality: str) -> bool:
 def test_team_of_five_converges(
     fleet_factory: list[Fleet], tmp_path: Path, personality: str
 ) -> None:
-    f = make(fleet_factory, tmp_path, 5, personality)
+    # At 4x, not 10x: one mock for five vehicles at 10x, five bridges and a real-firmware
+    # flight on the other xdist worker starved the mock of its 0.1 s of wall time per
+    # simulated second often enough (2 whole-suite runs of 4, with a batch sweep at
+    # nice 19 beside them) that every own position went stale and no team converged.
+    f = make(fleet_factory, tmp_path, 5, personality, speed=4.0)
     f.start()
     ids = [1, 2, 3, 4, 5]
     m = wait_for(lambda: f.converged(ids), 90, "convergence", poll_s=0.2)
