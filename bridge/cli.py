@@ -23,6 +23,7 @@ from bridge.config import (
     parse_floats,
     parse_host_port,
 )
+from bridge.drift import DRIFT_SOURCES
 from bridge.errors import BridgeError, ConfigError
 from bridge.guidance import MissionConfig
 from bridge.guidance.config import LAWS
@@ -216,13 +217,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--drift-tau",
         type=float,
         metavar="S",
-        help="time constant of the estimate's low pass (default 5)",
+        help="time constant of the estimate's low pass (default 5, or 1 with "
+        "--drift-source position)",
     )
     d.add_argument(
         "--drift-max",
         type=float,
         metavar="M_S",
         help="largest drift it will cancel, m/s (default 2)",
+    )
+    d.add_argument(
+        "--drift-source",
+        choices=DRIFT_SOURCES,
+        help="measure the drift from the velocity the autopilot reports (default) or from "
+        "the velocity of its reported position (PX4 SIH: its velocity estimate misses most "
+        "of the vehicle's motion, its position does not)",
     )
     e = p.add_argument_group(
         "range-only tracking (off by default: the target is then known exactly)"
@@ -301,6 +310,7 @@ _SIMPLE = {
     "drift_compensation": "drift_compensation",
     "drift_tau": "drift_tau_s",
     "drift_max": "drift_max_m_s",
+    "drift_source": "drift_source",
     "log": "log_path",
     "connect": "connect",
     "estimate": "estimate",

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from bridge.drift import DEFAULT_TAU_S, DRIFT_SOURCES
 from bridge.errors import ConfigError
 from bridge.fieldtypes import check_field_types
 from bridge.guidance import MissionConfig
@@ -115,8 +116,11 @@ class BridgeConfig:
     startup_timeout_s: float = 180.0
     # Cancel a steady velocity-tracking error (bridge/drift.py); off unless asked for.
     drift_compensation: bool = False
-    drift_tau_s: float = 5.0
+    drift_tau_s: float | None = None  # None: bridge.drift.DEFAULT_TAU_S[drift_source]
     drift_max_m_s: float = 2.0
+    # What the drift is measured from: the autopilot's reported velocity, or the velocity of
+    # its reported position (PX4 SIH's velocity estimate misses most of its motion).
+    drift_source: str = "velocity"
     # Range-only tracking (bridge/tracking.py): the target is estimated from ranges, the
     # target above is then the prior's mean and target_prior_sigma_m its spread.
     estimate: bool = False
@@ -160,7 +164,6 @@ class BridgeConfig:
             "altitude_gain_1_s",
             "altitude_tolerance_m",
             "startup_timeout_s",
-            "drift_tau_s",
             "drift_max_m_s",
             "target_prior_sigma_m",
         )
@@ -170,6 +173,14 @@ class BridgeConfig:
                 raise ConfigError(name, value, "must be a number")
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(name, value, "must be a finite number > 0")
+        if self.drift_tau_s is not None and not (
+            math.isfinite(self.drift_tau_s) and self.drift_tau_s > 0
+        ):
+            raise ConfigError("drift_tau_s", self.drift_tau_s, "must be a finite number > 0")
+        if self.drift_source not in DRIFT_SOURCES:
+            raise ConfigError(
+                "drift_source", self.drift_source, "unknown", f"use {' or '.join(DRIFT_SOURCES)}"
+            )
         if self.resend_rate_hz < 10.0:
             raise ConfigError(
                 "resend_rate_hz",
@@ -232,6 +243,14 @@ class BridgeConfig:
         if self.range_lag_s is not None:
             return float(self.range_lag_s)
         return max(0.3, 0.1 * self.time_scale)
+
+    @property
+    def drift_time_constant_s(self) -> float:
+        """The drift estimate's low pass: as given, else the source's default (5 s for the
+        reported velocity, 1 s for the reported position: ``bridge.drift.DEFAULT_TAU_S``)."""
+        if self.drift_tau_s is not None:
+            return float(self.drift_tau_s)
+        return DEFAULT_TAU_S[self.drift_source]
 
     @property
     def log_name(self) -> str:

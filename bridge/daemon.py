@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from bridge.boottime import BootClock
 from bridge.clock import MonotonicRateClock
 from bridge.config import BridgeConfig
+from bridge.drift import PositionRate
 from bridge.errors import BridgeError, ConfigError
 from bridge.estimation.team_filter import FilterSpec
 from bridge.frames import MissionFrame
@@ -158,6 +159,15 @@ class Daemon:
         self.boot_clock = BootClock()
         # The setpoint: NF step, shaping, drift compensation, limits (bridge/setpoint_law.py).
         self.law = SetpointLaw(cfg)
+        # The drift measured from the reported position (--drift-source position): the
+        # newest velocity of the own fixes, on the autopilot's clock.
+        self.position_rate = (
+            # Faster than twice the speed limit (and the drift it may cancel): a jump.
+            PositionRate(max_speed_m_s=2.0 * cfg.mission.max_speed_m_s + cfg.drift_max_m_s)
+            if cfg.drift_source == "position"
+            else None
+        )
+        self.position_velocity: tuple[float, NDArray[np.float64]] | None = None
         self._step_at_s: float | None = None  # the instant of the setpoint being computed
         # Commanding.
         self.commanding = True  # False once taken over / link lost / ended
@@ -331,6 +341,11 @@ class Daemon:
         lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
         ned = self.frame.to_ned_m(lat, lon, alt_m)
         self.own_ne_m = ned[:2]
+        if self.position_rate is not None:
+            t_fix = msg.time_boot_ms / 1000.0
+            v = self.position_rate.update(t_fix, self.own_ne_m)
+            if v is not None:
+                self.position_velocity = (t_fix, v)
         if self.tracking is not None and self.sysid is not None:
             if self.tracking.tracker is None:
                 self.tracking.start(self.sysid, self.target_ne_m, self.exchange, self._flog)
@@ -502,10 +517,7 @@ class Daemon:
         obstacles = self.peers.obstacles_ne_m()
         target, feed_forward = self._guidance_target()
         t = self.sim_time_s()
-        gpi = self.gpi
-        measured = None
-        if gpi is not None and self.gpi_at_s is not None:
-            measured = (self.gpi_at_s, np.array([gpi.vx, gpi.vy], dtype=np.float64) / 100.0)
+        measured = self._measured_velocity()
         sp = law.guidance(
             GuidanceInputs(t, own, self.rel_alt_m, nb, obstacles, target, feed_forward, measured)
         )
@@ -520,6 +532,16 @@ class Daemon:
                 obstacles_ne_m=obstacles, obstacle_ids=[p.sysid for p in self.peers.lost()],
             )  # fmt: skip
         return sp.vel_ned_m_s, sp.yaw_rad
+
+    def _measured_velocity(self) -> tuple[float, NDArray[np.float64]] | None:
+        """The own ground velocity the drift estimate takes (``drift_source``): the
+        autopilot's report, or the velocity of its reported position."""
+        if self.position_rate is not None:
+            return self.position_velocity
+        gpi = self.gpi
+        if gpi is None or self.gpi_at_s is None:
+            return None
+        return (self.gpi_at_s, np.array([gpi.vx, gpi.vy], dtype=np.float64) / 100.0)
 
     def _guidance_target(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Where guidance puts the circle, and the target velocity to add to the command:

@@ -16,6 +16,18 @@ not depend on the compensation already applied; with the drift steady, w_hat -> 
 the vehicle again moves as q' = u_nf. An autopilot that tracks its velocity setpoint
 (PX4 and ArduPilot do, with integral action) gives e ~ 0 in steady state, so there this
 does nothing; its transients pass through a low pass of ``tau`` (5 s by default).
+
+Where v_measured comes from (``source``):
+
+- ``velocity``: the velocity the autopilot reports. It sees wind its loop does not reject.
+- ``position``: the velocity of the reported position, (p_k - p_{k-1}) / (t_k - t_{k-1})
+  on the autopilot's clock (:class:`PositionRate`). PX4 v1.16 SIH needs it: measured
+  against SIH's ground truth at hover, its position estimate stays within 0.06 to 0.15 m
+  of the vehicle, but its velocity estimate shows a third of the vehicle's motion (mean
+  speed 0.08 to 0.09 m/s against 0.21 to 0.26 m/s). Its velocity loop holds that estimate
+  at the command, so the vehicle itself wanders by metres, and only the position shows it
+  (docs/mock_autopilot.md, "Vehicle models").
+
 Pure: time and samples are passed in.
 """
 
@@ -27,7 +39,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["DriftEstimator"]
+__all__ = ["DEFAULT_TAU_S", "DRIFT_SOURCES", "DriftEstimator", "PositionRate", "low_pass_clamped"]
+
+DRIFT_SOURCES = ("velocity", "position")
+#: The low pass's time constant by source, s: wind is steady; the drift of PX4 SIH's
+#: velocity estimate changes over seconds (1 s measured best in the batch, docs/guidance.md).
+DEFAULT_TAU_S = {"velocity": 5.0, "position": 1.0}
 
 Vec = NDArray[np.float64]
 
@@ -55,12 +72,9 @@ class DriftEstimator:
         if self._last_t_s is not None:
             dt = t_s - self._last_t_s
             if dt > 0:
-                alpha = 1.0 - math.exp(-dt / self.tau_s)  # exact for a held sample
-                w = self.estimate_ne_m_s + alpha * (err - self.estimate_ne_m_s)
-                norm = float(np.hypot(*w))
-                if norm > self.max_m_s:
-                    w = w * (self.max_m_s / norm)
-                self.estimate_ne_m_s = w
+                self.estimate_ne_m_s = low_pass_clamped(
+                    self.estimate_ne_m_s, err, dt, self.tau_s, self.max_m_s
+                )
         self._last_t_s = t_s
         return self.estimate_ne_m_s
 
@@ -68,3 +82,43 @@ class DriftEstimator:
         """Forget the estimate (control handed over, stale data, end of mission)."""
         self.estimate_ne_m_s = np.zeros(2)
         self._last_t_s = None
+
+
+def low_pass_clamped(estimate: Vec, err: Vec, dt_s: float, tau_s: float, max_m_s: float) -> Vec:
+    """One step of w_hat' = (err - w_hat) / tau over ``dt_s`` (exact for a held sample),
+    then |w_hat| <= max: on (..., 2) arrays, so the batch runs the bridge's own step."""
+    alpha = 1.0 - math.exp(-dt_s / tau_s)
+    w = estimate + alpha * (err - estimate)
+    norm = np.hypot(w[..., 0], w[..., 1])[..., None]
+    scale = np.where(norm > max_m_s, max_m_s / np.maximum(norm, 1e-300), 1.0)
+    return np.asarray(w * scale)
+
+
+@dataclass
+class PositionRate:
+    """The velocity of the reported position: successive fixes (autopilot time, north/east
+    m) differenced. A fix that is not newer than the last one (a duplicate, a reordered
+    datagram, a reboot), comes more than ``max_gap_s`` after it, or lies further from it
+    than ``max_speed_m_s`` allows (an estimator's reset jumps metres at once: differenced,
+    it would read as tens of m/s and, low-passed, command the clamp in a wrong direction)
+    gives no velocity and starts the difference afresh."""
+
+    max_gap_s: float = 1.0
+    max_speed_m_s: float = 15.0
+    _last: tuple[float, Vec] | None = None
+
+    def update(self, t_s: float, ne_m: Vec) -> Vec | None:
+        """Take one fix; the velocity since the previous one, or None."""
+        ne = np.asarray(ne_m, dtype=np.float64)
+        if not (math.isfinite(t_s) and np.all(np.isfinite(ne))):
+            return None
+        last, self._last = self._last, (t_s, ne)
+        if last is None or not 0.0 < t_s - last[0] <= self.max_gap_s:
+            return None
+        vel = (ne - last[1]) / (t_s - last[0])
+        if float(np.hypot(vel[0], vel[1])) > self.max_speed_m_s:
+            return None
+        return np.asarray(vel)
+
+    def reset(self) -> None:
+        self._last = None

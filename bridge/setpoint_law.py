@@ -8,9 +8,10 @@ The daemon calls :meth:`SetpointLaw.guidance` once per own position sample; top 
    feed-forward when it moves;
 2. law ``shaped`` only: :class:`~bridge.guidance.shaping.CommandShaper` limits the
    acceleration and the closing speed towards every other vehicle (docs/guidance.md);
-3. ``--drift-compensation`` only: ``u - w_hat``, the wind estimate of
+3. ``--drift-compensation`` only: ``u - w_hat``, the drift estimate of
    :class:`~bridge.drift.DriftEstimator`, updated from the own velocity measured while
-   the previous guidance setpoint was in force;
+   the previous guidance setpoint was in force (the autopilot's, or that of its reported
+   position: ``--drift-source``);
 4. the vertical channel holds the mission altitude; both channels are clamped
    (:func:`~bridge.safety.limit_velocity`); the nose points at the target.
 
@@ -68,7 +69,9 @@ class SetpointLaw:
         self.mission = cfg.mission
         self.shaper = CommandShaper(cfg.mission) if cfg.mission.law == "shaped" else None
         self.drift = (
-            DriftEstimator(cfg.drift_tau_s, cfg.drift_max_m_s) if cfg.drift_compensation else None
+            DriftEstimator(cfg.drift_time_constant_s, cfg.drift_max_m_s)
+            if cfg.drift_compensation
+            else None
         )
         self._shaped_at_s: float | None = None
         self._drift_at_s = -np.inf
@@ -81,6 +84,7 @@ class SetpointLaw:
         self._in_force_ne = None
         if self.drift is not None:
             self.drift.reset()
+            self._drift_at_s = -np.inf
         if self.shaper is not None:
             self.shaper.reset()
             self._shaped_at_s = None

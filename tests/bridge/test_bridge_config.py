@@ -63,6 +63,16 @@ def test_flags() -> None:
     cfg = config_from_args(more)
     assert cfg.obstacle_memory_s == 30.0 and cfg.drift_compensation is True
     assert (cfg.drift_tau_s, cfg.drift_max_m_s) == (8.0, 1.5)
+    assert (cfg.drift_source, cfg.drift_time_constant_s) == ("velocity", 8.0)
+    by_position = build_parser().parse_args(
+        ["--connect", "udpin:0.0.0.0:14540", "--target", "47.1,8.2", "--drift-compensation",
+         "--drift-source", "position"]
+    )  # fmt: skip
+    cfg = config_from_args(by_position)
+    # Each source has its own default time constant; a given one wins (above).
+    assert (cfg.drift_source, cfg.drift_time_constant_s) == ("position", 1.0)
+    plain = BridgeConfig(connect="udpin:0.0.0.0:14540", target_lat_deg=47, target_lon_deg=8)
+    assert plain.drift_time_constant_s == 5.0
     assert (cfg.mission.law, cfg.mission.accel_m_s2) == ("shaped", 1.5)  # the defaults
     law = build_parser().parse_args(
         ["--connect", "udpin:0.0.0.0:14540", "--target", "47.1,8.2", "--law", "unit",
@@ -114,6 +124,7 @@ def test_scenario_vehicle_out_of_range(tmp_path: Path) -> None:
         ({"obstacle_memory_s": -1.0}, "obstacle_memory_s"),
         ({"drift_tau_s": 0.0}, "drift_tau_s"),
         ({"drift_max_m_s": float("inf")}, "drift_max_m_s"),
+        ({"drift_source": "gps"}, "drift_source"),
     ],
 )
 def test_invalid_values_name_the_field(kw: dict[str, object], field: str) -> None:
