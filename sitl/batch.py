@@ -14,6 +14,12 @@ the same presets):
   ``dynamics.Wander``, per (seed, vehicle), and white noise drawn per step from the
   run's own stream, ``WhiteNoise``).
 
+With ``drift`` the command goes through the bridge's drift compensation
+(``bridge.drift``; ``nf-bridge --drift-compensation --drift-source``): the drift is
+measured from the reported positions (``position``) or from the velocity the vehicle
+flew (``velocity``, which is what an autopilot reports here), against the command in
+force over the step, low-passed and subtracted, and the result is held to v_max.
+
 Every run depends on its seed alone, never on which other seeds share its batch, so a
 sweep split into chunks of seeds (``sitl.parallel``) gives the same records bit for bit.
 
@@ -31,6 +37,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.drift import DEFAULT_TAU_S, DRIFT_SOURCES, low_pass_clamped
 from bridge.errors import ConfigError
 from bridge.guidance.baselines import fim_team_velocity
 from bridge.guidance.config import MissionConfig
@@ -52,6 +59,31 @@ VelocityLaw = Callable[[Array, Array, MissionConfig], Array]
 
 METHODS = ("nf", "dnf", "fim")
 JUDGES = ("reported", "truth")
+
+
+@dataclass(frozen=True)
+class Drift:
+    """The bridge's drift compensation, as ``nf-bridge --drift-compensation``."""
+
+    source: str = "position"  # bridge.drift.DRIFT_SOURCES
+    tau_s: float | None = None  # None: the bridge's default for the source
+    max_m_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.source not in DRIFT_SOURCES:
+            raise ConfigError(
+                "--drift-compensation", self.source, "unknown", f"use {' or '.join(DRIFT_SOURCES)}"
+            )
+        for name, value in (("tau_s", self.time_constant_s), ("max_m_s", self.max_m_s)):
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"drift {name}", value, "must be a finite number > 0")
+
+    @property
+    def time_constant_s(self) -> float:
+        return DEFAULT_TAU_S[self.source] if self.tau_s is None else float(self.tau_s)
+
+    def label(self) -> str:
+        return f"{self.source}, tau {self.time_constant_s:g} s"
 
 
 class Tracking(Protocol):
@@ -180,13 +212,15 @@ def simulate(
     dynamics: str = "integrator",
     judge: str = "reported",
     tracking: TrackingSpec | None = None,
+    drift: Drift | None = None,
 ) -> BatchResult:
     """Run every seed of one method and team size at once, on the vehicle model
     ``dynamics`` (a name in ``mock_autopilot.dynamics.PRESETS``), with the metrics
     computed from the ``judge`` positions (``JUDGES``). With ``tracking`` the guidance
     flies on its estimate and every metric is about the true target (the ranges are
     taken at the positions the guidance sees, which differ from the truth only on a
-    model with position noise)."""
+    model with position noise). With ``drift`` the command is drift-compensated as the
+    bridge's is (module docstring)."""
     if dt_s <= 0 or not np.isfinite(dt_s):
         raise ConfigError("dt", dt_s, "must be a positive number of seconds")
     if duration_s <= 0 or not np.isfinite(duration_s):
@@ -217,6 +251,10 @@ def simulate(
     shaper = CommandShaper(law_cfg) if shaped else None
     spacing = np.empty((runs, steps + 1))
     tgt0 = tgt
+    w_hat = np.zeros((runs, n, 2))
+    sent: Array | None = None  # the command in force over the last step
+    seen_before = q
+    flown = np.zeros((runs, n, 2))  # the velocity flown over the last step
     for k in range(steps + 1):
         if trk is not None:
             tgt = trk.truth_ne_m(k)
@@ -241,12 +279,21 @@ def simulate(
         u = law(seen, tgt, law_cfg) if trk is None else trk.command(k, seen, law, law_cfg)
         if shaper is not None:
             u = shaper.step_team(u, seen, dt_s)
+        if drift is not None:
+            if sent is not None:
+                measured = (seen - seen_before) / dt_s if drift.source == "position" else flown
+                w_hat = low_pass_clamped(
+                    w_hat, measured - sent, dt_s, drift.time_constant_s, drift.max_m_s
+                )
+            u = _held_to(u - w_hat, law_cfg.max_speed_m_s)
+            sent, seen_before = u, seen
         if model.instant:
             disp = dt_s * u
         else:
             xy, disp = advance_xy(model, xy, u, dt_s)
         q = q + disp
-        smooth.feed(disp / dt_s)  # where the vehicles really went over the step
+        flown = disp / dt_s
+        smooth.feed(flown)  # where the vehicles really went over the step
         if progress is not None and k % 200 == 0:
             progress(k, steps)
     if progress is not None:
@@ -276,6 +323,13 @@ def simulate(
         tracking=None if trk is None else trk.result(),
         smoothness=tuple(smoothness),
     )
+
+
+def _held_to(vel_ne_m_s: Array, max_m_s: float) -> Array:
+    """Each horizontal velocity (..., 2) scaled down to at most ``max_m_s``, as the
+    bridge's ``safety.limit_velocity`` does after the compensation."""
+    speed = np.hypot(vel_ne_m_s[..., 0], vel_ne_m_s[..., 1])[..., None]
+    return np.asarray(vel_ne_m_s * np.minimum(1.0, max_m_s / np.maximum(speed, 1e-300)))
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -31,7 +31,7 @@ import numpy as np
 
 from bridge.errors import ConfigError
 from bridge.guidance.config import MissionConfig
-from sitl.batch import BatchResult, TrackingSpec, simulate
+from sitl.batch import BatchResult, Drift, TrackingSpec, simulate
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ class SweepParams:
     dynamics: str = "integrator"
     judge: str = "reported"
     tracking: TrackingSpec | None = None
+    drift: Drift | None = None
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def run_task(
     res = simulate(
         task.method, task.n, task.seeds, params.cfg, params.duration_s, params.dt_s,
         progress=progress, dynamics=params.dynamics, judge=params.judge,
-        tracking=params.tracking,
+        tracking=params.tracking, drift=params.drift,
     )  # fmt: skip
     return replace(res, eta_d_series=np.empty((len(task.seeds), 0)))
 

@@ -15,11 +15,12 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from bridge.drift import DRIFT_SOURCES
 from bridge.errors import ConfigError
 from bridge.guidance import MissionConfig
 from mock_autopilot.dynamics import PRESETS
 from sitl import parallel, tracking
-from sitl.batch import JUDGES, BatchResult, parse_counts, parse_seeds
+from sitl.batch import JUDGES, BatchResult, Drift, parse_counts, parse_seeds
 
 
 def add_batch_arguments(p: argparse.ArgumentParser, duration_s: float) -> None:
@@ -61,6 +62,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "sees and what nf-sitl fly judges real firmware by) or truth; they differ only "
         "with a model's position noise",
     )
+    d = p.add_argument_group("drift compensation, as nf-bridge's (off by default)")
+    d.add_argument(
+        "--drift-compensation",
+        choices=DRIFT_SOURCES,
+        default=None,
+        metavar="SOURCE",
+        help="cancel the drift measured from the reported positions (position) or from the "
+        "velocity flown (velocity), as nf-bridge --drift-compensation --drift-source does",
+    )
+    d.add_argument("--drift-tau", type=float, default=None, metavar="S",
+                   help="time constant of the drift estimate's low pass, s (nf-bridge's "
+                   "default: 5 for velocity, 1 for position)")  # fmt: skip
+    d.add_argument("--drift-max", type=float, default=2.0, metavar="M_S",
+                   help="largest drift cancelled, m/s (2)")  # fmt: skip
     g = p.add_argument_group("parallel runs (results identical to the serial run)")
     g.add_argument(
         "--workers",
@@ -225,9 +240,13 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     spec = tracking.spec_from_args(args)
     if args.chunk is not None and args.chunk < 1:
         raise ConfigError("--chunk", args.chunk, "must be >= 1 seed per task")
+    drift = None
+    if args.drift_compensation is not None:
+        drift = Drift(args.drift_compensation, args.drift_tau, args.drift_max)
     params = parallel.SweepParams(
-        cfg, args.duration, args.dt, dynamics=args.dynamics, judge=args.judge, tracking=spec
-    )
+        cfg, args.duration, args.dt, dynamics=args.dynamics, judge=args.judge, tracking=spec,
+        drift=drift,
+    )  # fmt: skip
     batches = [(m, n) for m in methods for n in counts]
     rows: list[dict[str, Any]] = []
     show = not args.json and sys.stderr.isatty()
@@ -260,7 +279,10 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
                         for rec in whole.records():
                             out.write(json.dumps(rec) + "\n")
                         out.flush()
-                    rows.append(summary_row(whole) | tracking.summary(whole))
+                    row = summary_row(whole) | tracking.summary(whole)
+                    if drift is not None:
+                        row["drift"] = drift.label()
+                    rows.append(row)
                     emitted += 1
         finally:
             if client is not None:

@@ -9,11 +9,12 @@ import sys
 import numpy as np
 import pytest
 
+from bridge.errors import ConfigError
 from bridge.guidance import MissionConfig, nf_step
 from bridge.guidance.metrics import trajectory_metrics
 from bridge.guidance.shaping import CommandShaper
 from mock_autopilot.dynamics import PRESETS, Wander, XYState, advance_xy
-from sitl.batch import seeded_start, simulate
+from sitl.batch import BatchResult, Drift, seeded_start, simulate
 
 CFG = MissionConfig()
 FIELDS = {
@@ -164,3 +165,37 @@ def test_sweep_dynamics_flag() -> None:
     assert [r["dynamics"] for r in recs] == ["px4-sih", "px4-sih"]
     bad = run_cli("sweep", "--duration", "1", "--dynamics", "px5")
     assert bad.returncode == 2 and "--dynamics" in bad.stderr
+
+
+def test_drift_from_the_reported_position_holds_a_px4_team_on_its_slots() -> None:
+    """PX4's model wanders where its reported velocity does not show it (the firmware's
+    does the same): the drift measured from positions cancels it, the one measured from
+    the velocity flown only cancels the model's slow velocity convergence."""
+    seeds = [0, 1]
+    plain = simulate("nf", 3, seeds, CFG, 150.0, dynamics="px4-sih")
+    by_pos = simulate("nf", 3, seeds, CFG, 150.0, dynamics="px4-sih", drift=Drift("position"))
+    by_vel = simulate("nf", 3, seeds, CFG, 150.0, dynamics="px4-sih",
+                      drift=Drift("velocity", tau_s=1.0))  # fmt: skip
+
+    def t_conv(res: BatchResult) -> list[float]:
+        return [np.inf if m.t_conv_s is None else m.t_conv_s for m in res.metrics]
+
+    assert all(m.success and m.collisions == 0 for m in by_pos.metrics)
+    assert max(t_conv(by_pos)) < 60.0 < min(t_conv(plain))
+    radial = [sum(m.radial_error for m in res.metrics) for res in (by_pos, by_vel, plain)]
+    assert radial[0] < 0.5 * radial[1] < 0.5 * radial[2], radial
+
+
+def test_drift_compensation_is_held_to_the_speed_limit_and_checked() -> None:
+    cfg = MissionConfig(max_speed_m_s=2.0)
+    res = simulate("nf", 2, [0], cfg, 30.0, record_every=1, dynamics="px4-sih",
+                   drift=Drift("position"))  # fmt: skip
+    assert res.trajectories is not None
+    speed = np.linalg.norm(np.diff(res.trajectories, axis=1), axis=-1) / 0.05
+    assert 1.9 < speed.max() <= 2.0 + 1e-9  # the compensation never adds to the limit
+    with pytest.raises(ConfigError, match="drift"):
+        Drift("gps")
+    with pytest.raises(ConfigError, match="tau_s"):
+        Drift("position", tau_s=0.0)
+    bad = run_cli("sweep", "--duration", "1", "--drift-compensation", "gps")
+    assert bad.returncode == 2 and "--drift-compensation" in bad.stderr
