@@ -36,8 +36,11 @@ MODEL_NOTE = (
     "ArduCopter 4.7 SITL instead of q' = u; the same law (the shaped one). PX4's reported "
     'positions wander by about 1.4 m (as the firmware\'s do at hover); "reported" judges '
     'the metrics on those, as `nf-sitl fly` judges a real firmware\'s flight, "truth" on '
-    "where the vehicles really are. ArduCopter's model has no position noise, so the two "
-    "are equal there. The integrator rows are the NF sweep above.\n\n"
+    "where the model's vehicles are. The model puts the wander in the report; on the "
+    "firmware it is the vehicle that wanders, and it reports where it is to 0.06 to "
+    '0.17 m (docs/mock_autopilot.md, "It is the vehicle that wanders"), so the "truth" '
+    "rows are the model's, not the firmware's. ArduCopter's model has no position noise, "
+    "so the two are equal there. The integrator rows are the NF sweep above.\n\n"
 )
 
 UNIT_NOTE = (
