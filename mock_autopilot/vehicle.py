@@ -30,7 +30,10 @@ Behaviour reproduced (see docs/mock_autopilot.md for the full table):
   setpoint cases produce one STATUSTEXT warning per distinct cause.
 * With a simulated target (``VehicleConfig.ranges``), a range sensor
   (:mod:`mock_autopilot.rangesensor`) measured at its own instants of simulated time,
-  inside the physics steps, sent as DISTANCE_SENSOR with the telemetry.
+  inside the physics steps, sent as DISTANCE_SENSOR with the telemetry. It measures from
+  where the vehicle is: the physics' position moved by the model's wander, which the
+  position reports carry too (PX4 SIH's vehicle drifts and reports where it is;
+  docs/mock_autopilot.md, "It is the vehicle that wanders").
 
 This module is the per-tick path, top to bottom: ``handle`` and ``step`` advance the
 physics on the fixed grid (``_advance``), each grid step asking the control law
@@ -49,11 +52,12 @@ import math
 
 from mock_autopilot import failsafes, physics, telemetry
 from mock_autopilot.commands import CommandHandlers
+from mock_autopilot.dynamics import wander_ne
 from mock_autopilot.flight import Flight
 from mock_autopilot.gcs_protocol import GcsProtocol
 from mock_autopilot.mavconst import LandedState
 from mock_autopilot.params import ParamStore
-from mock_autopilot.rangesensor import RangeSensor
+from mock_autopilot.rangesensor import Ned, RangeSensor
 from mock_autopilot.setpoints import SetpointInput
 from mock_autopilot.state import (
     Addressee,
@@ -186,9 +190,21 @@ class Vehicle:
         # step was driven by a tick or by an inbound message, and is measured where the
         # vehicle was at that instant, not where it is when the shell next wakes.
         s = self.state
+        t1_s = self.status.t_s
         ned1_m = (s.north_m, s.east_m, s.down_m)
-        for sample in sensor.sample(t0_s, ned0_m, self.status.t_s, ned1_m):
+        at0, at1 = self._where_it_is(t0_s, ned0_m), self._where_it_is(t1_s, ned1_m)
+        for sample in sensor.sample(t0_s, at0, t1_s, at1):
             self._outbox.send(self.telemetry.range_message(sample))
+
+    def _where_it_is(self, t_s: float, ned_m: tuple[float, float, float]) -> Ned:
+        """The physics' position at ``t_s`` moved by the model's wander, as the position
+        reports of the same instant move it (on the boot clock, to the millisecond)."""
+        model = self.cfg.model
+        if model.wander_m <= 0.0:
+            return ned_m
+        boot_ms = round((t_s - self.status.boot_s) * 1000.0) & 0xFFFFFFFF
+        w = wander_ne(model, self.cfg.seed, self.cfg.instance, boot_ms / 1000.0)
+        return (ned_m[0] + float(w[0]), ned_m[1] + float(w[1]), ned_m[2])
 
     # ------------------------------------------------------------------ for the shell and tests
     # (the parts read and write ``status``; these views keep the old names)

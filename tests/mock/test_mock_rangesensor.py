@@ -214,6 +214,38 @@ def test_core_geometry_uses_the_home_placed_in_the_target_frame() -> None:
         assert all(abs(m.current_distance / 100.0 - expected) <= 0.005 for m in got)
 
 
+def test_a_wandering_model_measures_from_where_it_reports_itself() -> None:
+    """PX4 SIH's vehicle drifts and reports where it is: on its model the ranges are the
+    distances from the reported positions (to their 7 mm of white noise), not from the
+    physics' own, which the wander leaves metres away."""
+    target = pymap3d.ned2geodetic(35.0, -20.0, 0.0, *HOME)
+    cfg = MockConfig(
+        target_lat_lon_deg=(float(target[0]), float(target[1])), range_model=(50.0, 0.0, 0.0),
+        dynamics="px4-sih",
+    )  # fmt: skip
+    vc = cfg.vehicle_config(0)
+    sim = CoreSim(ranges=vc.ranges, dynamics=vc.dynamics, home_lat_deg=vc.home_lat_deg,
+                  home_lon_deg=vc.home_lon_deg, home_alt_m=vc.home_alt_m)  # fmt: skip
+    msgs = sim.run(30.0)
+    reported = {m.time_boot_ms: m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"}
+    ranges = [m for m in msgs if m.get_type() == "DISTANCE_SENSOR" and m.time_boot_ms in reported]
+    assert len(ranges) > 100
+
+    def from_target(lat_deg: float, lon_deg: float, alt_m: float) -> float:
+        n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, float(target[0]),
+                                       float(target[1]), HOME[2])  # fmt: skip
+        return math.sqrt(n * n + e * e + d * d)
+
+    at_home = from_target(vc.home_lat_deg, vc.home_lon_deg, vc.home_alt_m)
+    off = []
+    for r in ranges:
+        g = reported[r.time_boot_ms]
+        there = from_target(g.lat * 1e-7, g.lon * 1e-7, g.alt / 1000.0)
+        assert abs(r.current_distance / 100.0 - there) <= 0.04, (r.time_boot_ms, there)
+        off.append(abs(r.current_distance / 100.0 - at_home))
+    assert max(off) > 0.5  # the vehicle really moved: the physics alone would not say so
+
+
 # ---------------------------------------------------------------- configuration
 
 
