@@ -22,9 +22,9 @@ Where v_measured comes from (``source``):
 - ``velocity``: the velocity the autopilot reports. It sees wind its loop does not reject.
 - ``position``: the velocity of the reported position, (p_k - p_{k-1}) / (t_k - t_{k-1})
   on the autopilot's clock (:class:`PositionRate`). PX4 v1.16 SIH needs it: measured
-  against SIH's ground truth at hover, its position estimate stays within 0.06 to 0.15 m
+  against SIH's ground truth at hover, its position estimate stays within 0.06 to 0.22 m
   of the vehicle, but its velocity estimate shows a third of the vehicle's motion (mean
-  speed 0.08 to 0.09 m/s against 0.21 to 0.26 m/s). Its velocity loop holds that estimate
+  speed 0.08 to 0.09 m/s against 0.21 to 0.28 m/s). Its velocity loop holds that estimate
   at the command, so the vehicle itself wanders by metres, and only the position shows it
   (docs/mock_autopilot.md, "Vehicle models").
 

@@ -38,7 +38,7 @@ MODEL_NOTE = (
     'the metrics on those, as `nf-sitl fly` judges a real firmware\'s flight, "truth" on '
     "where the model's vehicles are. The model puts the wander in the report; on the "
     "firmware it is the vehicle that wanders, and it reports where it is to 0.06 to "
-    '0.17 m (docs/mock_autopilot.md, "It is the vehicle that wanders"), so the "truth" '
+    '0.22 m (docs/mock_autopilot.md, "It is the vehicle that wanders"), so the "truth" '
     "rows are the model's, not the firmware's. ArduCopter's model has no position noise, "
     "so the two are equal there. The integrator rows are the NF sweep above.\n\n"
 )
