@@ -224,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--drift-max",
         type=float,
         metavar="M_S",
-        help="largest drift it will cancel, m/s (default 2)",
+        help="largest drift it will cancel, m/s (default 2, or 0.5 with --drift-source position)",
     )
     d.add_argument(
         "--drift-source",

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from bridge.drift import DEFAULT_TAU_S, DRIFT_SOURCES
+from bridge.drift import DEFAULT_MAX_M_S, DEFAULT_TAU_S, DRIFT_SOURCES
 from bridge.errors import ConfigError
 from bridge.fieldtypes import check_field_types
 from bridge.guidance import MissionConfig
@@ -117,7 +117,7 @@ class BridgeConfig:
     # Cancel a steady velocity-tracking error (bridge/drift.py); off unless asked for.
     drift_compensation: bool = False
     drift_tau_s: float | None = None  # None: bridge.drift.DEFAULT_TAU_S[drift_source]
-    drift_max_m_s: float = 2.0
+    drift_max_m_s: float | None = None  # None: bridge.drift.DEFAULT_MAX_M_S[drift_source]
     # What the drift is measured from: the autopilot's reported velocity, or the velocity of
     # its reported position (PX4 SIH's velocity estimate misses most of its motion).
     drift_source: str = "velocity"
@@ -164,7 +164,6 @@ class BridgeConfig:
             "altitude_gain_1_s",
             "altitude_tolerance_m",
             "startup_timeout_s",
-            "drift_max_m_s",
             "target_prior_sigma_m",
         )
         for name in positive:
@@ -173,10 +172,10 @@ class BridgeConfig:
                 raise ConfigError(name, value, "must be a number")
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(name, value, "must be a finite number > 0")
-        if self.drift_tau_s is not None and not (
-            math.isfinite(self.drift_tau_s) and self.drift_tau_s > 0
-        ):
-            raise ConfigError("drift_tau_s", self.drift_tau_s, "must be a finite number > 0")
+        for name in ("drift_tau_s", "drift_max_m_s"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ConfigError(name, value, "must be a finite number > 0")
         if self.drift_source not in DRIFT_SOURCES:
             raise ConfigError(
                 "drift_source", self.drift_source, "unknown", f"use {' or '.join(DRIFT_SOURCES)}"
@@ -251,6 +250,14 @@ class BridgeConfig:
         if self.drift_tau_s is not None:
             return float(self.drift_tau_s)
         return DEFAULT_TAU_S[self.drift_source]
+
+    @property
+    def drift_limit_m_s(self) -> float:
+        """The largest drift cancelled: as given, else the source's default (2 m/s for the
+        reported velocity, 0.5 m/s for the reported position: ``DEFAULT_MAX_M_S``)."""
+        if self.drift_max_m_s is not None:
+            return float(self.drift_max_m_s)
+        return DEFAULT_MAX_M_S[self.drift_source]
 
     @property
     def log_name(self) -> str:

@@ -163,7 +163,7 @@ class Daemon:
         # newest velocity of the own fixes, on the autopilot's clock.
         self.position_rate = (
             # Faster than twice the speed limit (and the drift it may cancel): a jump.
-            PositionRate(max_speed_m_s=2.0 * cfg.mission.max_speed_m_s + cfg.drift_max_m_s)
+            PositionRate(max_speed_m_s=2.0 * cfg.mission.max_speed_m_s + cfg.drift_limit_m_s)
             if cfg.drift_source == "position"
             else None
         )

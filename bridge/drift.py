@@ -39,12 +39,22 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["DEFAULT_TAU_S", "DRIFT_SOURCES", "DriftEstimator", "PositionRate", "low_pass_clamped"]
+__all__ = [
+    "DEFAULT_MAX_M_S",
+    "DEFAULT_TAU_S",
+    "DRIFT_SOURCES",
+    "DriftEstimator",
+    "PositionRate",
+    "low_pass_clamped",
+]
 
 DRIFT_SOURCES = ("velocity", "position")
 #: The low pass's time constant by source, s: wind is steady; the drift of PX4 SIH's
 #: velocity estimate changes over seconds (1 s measured best in the batch, docs/guidance.md).
 DEFAULT_TAU_S = {"velocity": 5.0, "position": 1.0}
+#: The largest drift cancelled by source, m/s: wind may be strong; PX4 SIH's drifts at
+#: 0.2 to 0.3 m/s, and on its model a 0.5 m/s cap beat 1 and 2 (docs/guidance.md).
+DEFAULT_MAX_M_S = {"velocity": 2.0, "position": 0.5}
 
 Vec = NDArray[np.float64]
 

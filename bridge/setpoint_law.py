@@ -69,7 +69,7 @@ class SetpointLaw:
         self.mission = cfg.mission
         self.shaper = CommandShaper(cfg.mission) if cfg.mission.law == "shaped" else None
         self.drift = (
-            DriftEstimator(cfg.drift_time_constant_s, cfg.drift_max_m_s)
+            DriftEstimator(cfg.drift_time_constant_s, cfg.drift_limit_m_s)
             if cfg.drift_compensation
             else None
         )

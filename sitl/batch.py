@@ -37,7 +37,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from bridge.drift import DEFAULT_TAU_S, DRIFT_SOURCES, low_pass_clamped
+from bridge.drift import DEFAULT_MAX_M_S, DEFAULT_TAU_S, DRIFT_SOURCES, low_pass_clamped
 from bridge.errors import ConfigError
 from bridge.guidance.baselines import fim_team_velocity
 from bridge.guidance.config import MissionConfig
@@ -67,14 +67,14 @@ class Drift:
 
     source: str = "position"  # bridge.drift.DRIFT_SOURCES
     tau_s: float | None = None  # None: the bridge's default for the source
-    max_m_s: float = 2.0
+    max_m_s: float | None = None  # None: the bridge's default for the source
 
     def __post_init__(self) -> None:
         if self.source not in DRIFT_SOURCES:
             raise ConfigError(
                 "--drift-compensation", self.source, "unknown", f"use {' or '.join(DRIFT_SOURCES)}"
             )
-        for name, value in (("tau_s", self.time_constant_s), ("max_m_s", self.max_m_s)):
+        for name, value in (("tau_s", self.time_constant_s), ("max_m_s", self.limit_m_s)):
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(f"drift {name}", value, "must be a finite number > 0")
 
@@ -82,8 +82,12 @@ class Drift:
     def time_constant_s(self) -> float:
         return DEFAULT_TAU_S[self.source] if self.tau_s is None else float(self.tau_s)
 
+    @property
+    def limit_m_s(self) -> float:
+        return DEFAULT_MAX_M_S[self.source] if self.max_m_s is None else float(self.max_m_s)
+
     def label(self) -> str:
-        return f"{self.source}, tau {self.time_constant_s:g} s"
+        return f"{self.source}, tau {self.time_constant_s:g} s, at most {self.limit_m_s:g} m/s"
 
 
 class Tracking(Protocol):
@@ -283,7 +287,7 @@ def simulate(
             if sent is not None:
                 measured = (seen - seen_before) / dt_s if drift.source == "position" else flown
                 w_hat = low_pass_clamped(
-                    w_hat, measured - sent, dt_s, drift.time_constant_s, drift.max_m_s
+                    w_hat, measured - sent, dt_s, drift.time_constant_s, drift.limit_m_s
                 )
             u = _held_to(u - w_hat, law_cfg.max_speed_m_s)
             sent, seen_before = u, seen

@@ -74,8 +74,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     d.add_argument("--drift-tau", type=float, default=None, metavar="S",
                    help="time constant of the drift estimate's low pass, s (nf-bridge's "
                    "default: 5 for velocity, 1 for position)")  # fmt: skip
-    d.add_argument("--drift-max", type=float, default=2.0, metavar="M_S",
-                   help="largest drift cancelled, m/s (2)")  # fmt: skip
+    d.add_argument("--drift-max", type=float, default=None, metavar="M_S",
+                   help="largest drift cancelled, m/s (nf-bridge's default: 2 for velocity, "
+                   "0.5 for position)")  # fmt: skip
     g = p.add_argument_group("parallel runs (results identical to the serial run)")
     g.add_argument(
         "--workers",

@@ -70,9 +70,13 @@ def test_flags() -> None:
     )  # fmt: skip
     cfg = config_from_args(by_position)
     # Each source has its own default time constant; a given one wins (above).
-    assert (cfg.drift_source, cfg.drift_time_constant_s) == ("position", 1.0)
+    assert (cfg.drift_source, cfg.drift_time_constant_s, cfg.drift_limit_m_s) == (
+        "position",
+        1.0,
+        0.5,
+    )
     plain = BridgeConfig(connect="udpin:0.0.0.0:14540", target_lat_deg=47, target_lon_deg=8)
-    assert plain.drift_time_constant_s == 5.0
+    assert (plain.drift_time_constant_s, plain.drift_limit_m_s) == (5.0, 2.0)
     assert (cfg.mission.law, cfg.mission.accel_m_s2) == ("shaped", 1.5)  # the defaults
     law = build_parser().parse_args(
         ["--connect", "udpin:0.0.0.0:14540", "--target", "47.1,8.2", "--law", "unit",
@@ -124,6 +128,7 @@ def test_scenario_vehicle_out_of_range(tmp_path: Path) -> None:
         ({"obstacle_memory_s": -1.0}, "obstacle_memory_s"),
         ({"drift_tau_s": 0.0}, "drift_tau_s"),
         ({"drift_max_m_s": float("inf")}, "drift_max_m_s"),
+        ({"drift_max_m_s": 0.0}, "drift_max_m_s"),
         ({"drift_source": "gps"}, "drift_source"),
     ],
 )
