@@ -50,7 +50,8 @@ __all__ = [
 
 DRIFT_SOURCES = ("velocity", "position")
 #: The low pass's time constant by source, s: wind is steady; the drift of PX4 SIH's
-#: velocity estimate changes over seconds (1 s measured best in the batch, docs/guidance.md).
+#: velocity estimate changes over seconds (docs/guidance.md, "Drift measured from
+#: positions": 1 s against 2 s and 0.5 s).
 DEFAULT_TAU_S = {"velocity": 5.0, "position": 1.0}
 #: The largest drift cancelled by source, m/s: wind may be strong; PX4 SIH's drifts at
 #: 0.2 to 0.3 m/s, and on its model a 0.5 m/s cap beat 1 and 2 (docs/guidance.md).

@@ -172,9 +172,9 @@ def test_drift_from_the_reported_position_holds_a_px4_team_on_its_slots() -> Non
     does the same): the drift measured from positions cancels it, the one measured from
     the velocity flown only cancels the model's slow velocity convergence."""
     seeds = [0, 1]
-    plain = simulate("nf", 3, seeds, CFG, 150.0, dynamics="px4-sih")
-    by_pos = simulate("nf", 3, seeds, CFG, 150.0, dynamics="px4-sih", drift=Drift("position"))
-    by_vel = simulate("nf", 3, seeds, CFG, 150.0, dynamics="px4-sih",
+    plain = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih")
+    by_pos = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih", drift=Drift("position"))
+    by_vel = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih",
                       drift=Drift("velocity", tau_s=1.0))  # fmt: skip
 
     def t_conv(res: BatchResult) -> list[float]:
