@@ -17,7 +17,8 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from bridge.drift import DEFAULT_MAX_M_S, DEFAULT_TAU_S, DRIFT_SOURCES
+from bridge import drift
+from bridge.drift import DRIFT_SOURCES
 from bridge.errors import ConfigError
 from bridge.fieldtypes import check_field_types
 from bridge.guidance import MissionConfig
@@ -247,17 +248,13 @@ class BridgeConfig:
     def drift_time_constant_s(self) -> float:
         """The drift estimate's low pass: as given, else the source's default (5 s for the
         reported velocity, 1 s for the reported position: ``bridge.drift.DEFAULT_TAU_S``)."""
-        if self.drift_tau_s is not None:
-            return float(self.drift_tau_s)
-        return DEFAULT_TAU_S[self.drift_source]
+        return drift.settings(self.drift_source, self.drift_tau_s, self.drift_max_m_s)[0]
 
     @property
     def drift_limit_m_s(self) -> float:
         """The largest drift cancelled: as given, else the source's default (2 m/s for the
         reported velocity, 0.5 m/s for the reported position: ``DEFAULT_MAX_M_S``)."""
-        if self.drift_max_m_s is not None:
-            return float(self.drift_max_m_s)
-        return DEFAULT_MAX_M_S[self.drift_source]
+        return drift.settings(self.drift_source, self.drift_tau_s, self.drift_max_m_s)[1]
 
     @property
     def log_name(self) -> str:

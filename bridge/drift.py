@@ -39,6 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.guidance.vectors import clamp_norm
+
 __all__ = [
     "DEFAULT_MAX_M_S",
     "DEFAULT_TAU_S",
@@ -46,6 +48,7 @@ __all__ = [
     "DriftEstimator",
     "PositionRate",
     "low_pass_clamped",
+    "settings",
 ]
 
 DRIFT_SOURCES = ("velocity", "position")
@@ -56,6 +59,15 @@ DEFAULT_TAU_S = {"velocity": 5.0, "position": 1.0}
 #: The largest drift cancelled by source, m/s: wind may be strong; PX4 SIH's drifts at
 #: 0.2 to 0.3 m/s, and on its model a 0.5 m/s cap beat 1 and 2 (docs/guidance.md).
 DEFAULT_MAX_M_S = {"velocity": 2.0, "position": 0.5}
+
+
+def settings(source: str, tau_s: float | None, max_m_s: float | None) -> tuple[float, float]:
+    """The low pass's time constant (s) and the cap (m/s) for ``source``: each as given,
+    or the source's default where None. The bridge and the batch both read them here."""
+    tau = DEFAULT_TAU_S[source] if tau_s is None else float(tau_s)
+    cap = DEFAULT_MAX_M_S[source] if max_m_s is None else float(max_m_s)
+    return tau, cap
+
 
 Vec = NDArray[np.float64]
 
@@ -99,10 +111,7 @@ def low_pass_clamped(estimate: Vec, err: Vec, dt_s: float, tau_s: float, max_m_s
     """One step of w_hat' = (err - w_hat) / tau over ``dt_s`` (exact for a held sample),
     then |w_hat| <= max: on (..., 2) arrays, so the batch runs the bridge's own step."""
     alpha = 1.0 - math.exp(-dt_s / tau_s)
-    w = estimate + alpha * (err - estimate)
-    norm = np.hypot(w[..., 0], w[..., 1])[..., None]
-    scale = np.where(norm > max_m_s, max_m_s / np.maximum(norm, 1e-300), 1.0)
-    return np.asarray(w * scale)
+    return clamp_norm(estimate + alpha * (err - estimate), max_m_s)
 
 
 @dataclass

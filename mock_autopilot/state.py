@@ -133,7 +133,11 @@ class Status:
 
     @property
     def time_boot_ms(self) -> int:
-        return round((self.t_s - self.boot_s) * 1000.0) & 0xFFFFFFFF
+        return self.boot_ms_at(self.t_s)
+
+    def boot_ms_at(self, t_s: float) -> int:
+        """The boot clock (ms, wrapping at 32 bits as MAVLink's field does) at ``t_s``."""
+        return round((t_s - self.boot_s) * 1000.0) & 0xFFFFFFFF
 
     def ekf_ready(self, now_s: float) -> bool:
         return now_s - self.boot_s >= self.ekf_init_s - EPS_S

@@ -171,7 +171,7 @@ class Telemetry:
     def range_message(self, sample: RangeSample) -> Msg:
         """DISTANCE_SENSOR carrying one target range (``bridge.mavlink.ranges``), stamped
         with the vehicle's boot clock at the time it was measured."""
-        t_ms = round((sample.t_s - self.status.boot_s) * 1000.0) & 0xFFFFFFFF
+        t_ms = self.status.boot_ms_at(sample.t_s)
         return encode_range(_BUILDER, t_ms, sample.range_m)
 
     def position_target(self, t_ms: int) -> Msg:

@@ -94,6 +94,7 @@ class Vehicle:
         self.ekf_init_s = cfg.ekf_init_s if cfg.ekf_init_s is not None else p.ekf_init_default_s
         self.status = Status(mode=p.boot_mode, boot_s=now_s, t_s=now_s, ekf_init_s=self.ekf_init_s)
         self.state = physics.VehicleState()
+        self._last_where: tuple[tuple[float, float, Ned], Ned] | None = None
         self.counters = Counters()
         rates = dict(p.rates_hz)
         if cfg.telemetry_hz is not None:
@@ -202,9 +203,15 @@ class Vehicle:
         model = self.cfg.model
         if model.wander_m <= 0.0:
             return ned_m
-        boot_ms = round((t_s - self.status.boot_s) * 1000.0) & 0xFFFFFFFF
+        # A step's start is the last step's end: that one is worked out once.
+        key = (t_s, self.status.boot_s, ned_m)
+        if self._last_where is not None and self._last_where[0] == key:
+            return self._last_where[1]
+        boot_ms = self.status.boot_ms_at(t_s)
         w = wander_ne(model, self.cfg.seed, self.cfg.instance, boot_ms / 1000.0)
-        return (ned_m[0] + float(w[0]), ned_m[1] + float(w[1]), ned_m[2])
+        at = (ned_m[0] + float(w[0]), ned_m[1] + float(w[1]), ned_m[2])
+        self._last_where = (key, at)
+        return at
 
     # ------------------------------------------------------------------ for the shell and tests
     # (the parts read and write ``status``; these views keep the old names)

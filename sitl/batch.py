@@ -37,7 +37,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from bridge.drift import DEFAULT_MAX_M_S, DEFAULT_TAU_S, DRIFT_SOURCES, low_pass_clamped
+from bridge.drift import DRIFT_SOURCES, low_pass_clamped, settings
 from bridge.errors import ConfigError
 from bridge.guidance.baselines import fim_team_velocity
 from bridge.guidance.config import MissionConfig
@@ -52,6 +52,7 @@ from bridge.guidance.metrics import (
 from bridge.guidance.nf import team_velocity
 from bridge.guidance.shaping import CommandShaper
 from bridge.guidance.smoothness import Smoothness, StreamingSmoothness, criteria_series
+from bridge.guidance.vectors import clamp_norm
 from mock_autopilot.dynamics import Wander, XYState, advance_xy, preset
 
 Array = NDArray[np.float64]
@@ -80,11 +81,11 @@ class Drift:
 
     @property
     def time_constant_s(self) -> float:
-        return DEFAULT_TAU_S[self.source] if self.tau_s is None else float(self.tau_s)
+        return settings(self.source, self.tau_s, self.max_m_s)[0]
 
     @property
     def limit_m_s(self) -> float:
-        return DEFAULT_MAX_M_S[self.source] if self.max_m_s is None else float(self.max_m_s)
+        return settings(self.source, self.tau_s, self.max_m_s)[1]
 
     def label(self) -> str:
         return f"{self.source}, tau {self.time_constant_s:g} s, at most {self.limit_m_s:g} m/s"
@@ -289,7 +290,7 @@ def simulate(
                 w_hat = low_pass_clamped(
                     w_hat, measured - sent, dt_s, drift.time_constant_s, drift.limit_m_s
                 )
-            u = _held_to(u - w_hat, law_cfg.max_speed_m_s)
+            u = clamp_norm(u - w_hat, law_cfg.max_speed_m_s)  # as safety.limit_velocity
             sent, seen_before = u, seen
         if model.instant:
             disp = dt_s * u
@@ -327,13 +328,6 @@ def simulate(
         tracking=None if trk is None else trk.result(),
         smoothness=tuple(smoothness),
     )
-
-
-def _held_to(vel_ne_m_s: Array, max_m_s: float) -> Array:
-    """Each horizontal velocity (..., 2) scaled down to at most ``max_m_s``, as the
-    bridge's ``safety.limit_velocity`` does after the compensation."""
-    speed = np.hypot(vel_ne_m_s[..., 0], vel_ne_m_s[..., 1])[..., None]
-    return np.asarray(vel_ne_m_s * np.minimum(1.0, max_m_s / np.maximum(speed, 1e-300)))
 
 
 def parse_seeds(text: str) -> list[int]:

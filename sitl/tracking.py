@@ -53,6 +53,7 @@ from bridge.guidance.metrics import (
     spacing_error_deg,
     time_lower_bound_s,
 )
+from bridge.guidance.vectors import clamp_norm
 from sitl.batch import BatchResult, VelocityLaw
 
 Array = NDArray[np.float64]
@@ -211,10 +212,7 @@ class Tracker:
         v = law(q_ne_m, x_hat, law_cfg)
         if not self.spec.motion.moving:
             return v
-        v = v + v_hat[:, None, :]
-        speed = np.linalg.norm(v, axis=-1, keepdims=True)
-        vmax = law_cfg.max_speed_m_s
-        return np.asarray(v * np.minimum(1.0, vmax / np.maximum(speed, 1e-300)))
+        return clamp_norm(v + v_hat[:, None, :], law_cfg.max_speed_m_s)
 
     def _measure(self, epoch: int, t: float, q_ne_m: Array) -> None:
         truth = self._truth(t)[0]

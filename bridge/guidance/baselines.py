@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from bridge.guidance.config import MissionConfig
 from bridge.guidance.fisher import info_weight, info_weight_dr, info_weight_drr
+from bridge.guidance.vectors import clamp_norm
 
 Array = NDArray[np.float64]
 
@@ -98,6 +99,4 @@ def fim_team_velocity(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> 
     g = log_det_gradient(q_ne_m, target_ne_m, cfg) + log_obstacle_gradient(q_ne_m, cfg)
     h = np.maximum(log_det_radial_curvature(q_ne_m, target_ne_m, cfg), _MIN_CURVATURE)
     u = g / (cfg.tau_s * h)[..., None]
-    norm = np.linalg.norm(u, axis=-1, keepdims=True)
-    scale = np.minimum(1.0, cfg.max_speed_m_s / np.maximum(norm, 1e-300))
-    return np.asarray(u * scale)
+    return clamp_norm(u, cfg.max_speed_m_s)
