@@ -186,7 +186,8 @@ class BridgeConfig:
                 "resend_rate_hz",
                 self.resend_rate_hz,
                 "must be >= 10 Hz",
-                "the autopilot's offboard watchdog expects setpoints at >= 10 Hz",
+                "PX4 leaves OFFBOARD after 1 s without a setpoint (COM_OF_LOSS_T); "
+                "10 a second leave room for lost datagrams",
             )
         if self.peer_timeout_s <= 1.0 / self.peer_rate_hz:
             raise ConfigError(
