@@ -126,6 +126,22 @@ def test_acks_are_fast_and_garbage_does_not_disturb(mock_process: Any, client_fa
     assert len(stamps) <= 22  # 2 s at 10 Hz: no burst of catch-up messages
 
 
+def _stretches_at(local: list[Any], vx_m_s: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(time s, north m) of each run of consecutive LOCAL_POSITION_NED samples flown at
+    ``vx_m_s``, in order. The client streams setpoints at 100 Hz of wall time at 10x:
+    starved for 0.1 s of it (a whole-suite run did once), it lets PX4's offboard-loss
+    failsafe hold the vehicle until the stream is back, as the firmware does. A line
+    through samples on both sides of such a hold is not the cruise: through both ends of
+    the cruise it read 1.67 m/s instead of 2."""
+    runs: list[list[tuple[float, float]]] = [[]]
+    for m in local:
+        if abs(m.vx - vx_m_s) < 1e-6:
+            runs[-1].append((m.time_boot_ms * 1e-3, m.x))
+        elif runs[-1]:
+            runs.append([])
+    return [(a[:, 0], a[:, 1]) for a in (np.array(r) for r in runs if len(r) >= 2)]
+
+
 def _fly_px4(base: int, speed: float, client: Client) -> dict[str, Any]:
     """Arm, take off, OFFBOARD at 2 m/s north, stop setpoints; return what was seen."""
     c = client
@@ -168,12 +184,8 @@ def _fly_px4(base: int, speed: float, client: Client) -> dict[str, Any]:
     # Hold keeps the position where the failsafe struck: with the cruise line x(t) known
     # exactly from the samples, the stopping point gives the switch time independently
     # of when (wall clock) the mock got to send its next sample.
-    cruise = [
-        (m.time_boot_ms * 1e-3, m.x)
-        for _, m in c.log
-        if m.get_type() == "LOCAL_POSITION_NED" and abs(m.vx - 2.0) < 1e-6
-    ]
-    (ta, xa), (tb, xb) = cruise[len(cruise) // 2], cruise[-1]
+    t, x = _stretches_at([m for _, m in c.log if m.get_type() == "LOCAL_POSITION_NED"], 2.0)[-1]
+    (ta, xa), (tb, xb) = (t[len(t) // 2], x[len(t) // 2]), (t[-1], x[-1])
     slope = (xb - xa) / (tb - ta)
     x_at_last = xb + slope * (t_last_sim - tb)
     c.poll(0.3)
@@ -219,9 +231,14 @@ def test_offboard_loss_and_trajectory_in_sim_time_at_speed_1_and_10(
         assert top == pytest.approx(2.5, abs=1e-3)
 
     def cruise_speed(run: dict[str, Any]) -> float:
-        pts = [(m.time_boot_ms * 1e-3, m.x) for m in run["local"] if abs(m.vx - 2.0) < 1e-6]
-        pts = pts[5:-5]
-        return (pts[-1][1] - pts[0][1]) / (pts[-1][0] - pts[0][0])
+        """The least-squares speed in simulated time over the stretches at 2 m/s."""
+        num = den = flown_s = 0.0
+        for t, x in _stretches_at(run["local"], 2.0):
+            num += float((t - t.mean()) @ (x - x.mean()))
+            den += float((t - t.mean()) @ (t - t.mean()))
+            flown_s += t[-1] - t[0]
+        assert flown_s >= 2.5, run["modes"]  # 3 s of stream and 1 s to the failsafe
+        return num / den
 
     assert cruise_speed(runs[1.0]) == pytest.approx(2.0, rel=1e-3)
     assert cruise_speed(runs[10.0]) == pytest.approx(cruise_speed(runs[1.0]), rel=1e-3)
