@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -14,6 +16,7 @@ from hypothesis import strategies as st
 
 from bridge.errors import ConfigError
 from bridge.mavlink.codec import MavlinkCodec, datagram_frames
+from sitl import cli
 from sitl.impair import ImpairConfig, Impairment, ImpairProxy, from_table, parse_spec
 from sitl.impair.model import HEADER_LEN, Counters
 
@@ -446,3 +449,21 @@ def test_cli_toml_config(tmp_path: Path) -> None:
     path.write_text("[impair]\nsede = 4\n")
     with pytest.raises(ConfigError, match=r"\[impair\] sede=4: unknown key"):
         load_config(path)
+
+
+def test_the_proxy_command_loads_none_of_the_harness() -> None:
+    """`nf-sitl impair` imports its own modules only: with the harness's numpy, scipy and
+    matplotlib it took over 10 s of wall time to start on a loaded machine (2.5 s of CPU),
+    and a test waiting 10 s for the proxy gave up."""
+    heavy = ["numpy", "scipy", "matplotlib", "mcap", "sitl.fly", "sitl.sweep"]
+    code = (
+        "import sys; from sitl import cli; p = cli.build_parser(only='impair'); "
+        "p.parse_args(['impair', '--listen', '127.0.0.1:1', '--to', '127.0.0.1:2']); "
+        f"print([m for m in {heavy!r} if m in sys.modules])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+    # and the whole parser, as the tests build it, still has every command's flags
+    args = cli.build_parser().parse_args(["sweep", "--vehicles", "3"])
+    assert args.func.__module__ == "sitl.sweep"
