@@ -264,14 +264,22 @@ def test_stale_own_position_commands_zero_velocity(
         proxy.drop_to_bridge = {33}  # GLOBAL_POSITION_INT
         wait_for(lambda: "stale_position" in f.log("bridge0"), 5, "stale event")
         t0 = time.monotonic()
-        time.sleep(0.6)
+        time.sleep(0.8)
         t1 = time.monotonic()
         proxy.drop_to_bridge = set()
-        window = proxy.setpoints_between(t0 + 0.05, t1)
-        # Setpoints keep flowing for the offboard watchdog (the bridge aims at 12 Hz
-        # simulated here; the benchmark measures the rate, this only catches a stop).
-        sim_rate_hz = len(window) / ((t1 - t0 - 0.05) * f.speed)
-        assert sim_rate_hz >= 6.0, (len(window), sim_rate_hz)
+        t0 += 0.05  # a non-zero setpoint sent before the event may be read just after it
+        window = proxy.setpoints_between(t0, t1)
+        # Setpoints keep flowing for the offboard watchdog, all through the stale spell:
+        # some in every quarter of it. Their rate is benchmarks/bench_offboard_rate.py's
+        # business. Here the bridge re-sends at 12 Hz simulated, 120 Hz of wall time, and
+        # on a loaded host its wake-ups run late, each re-send counted from the last one;
+        # a rate asserted here failed at 5.6 Hz simulated, which is no stop.
+        quarter = (t1 - t0) / 4
+        per_quarter = [
+            sum(1 for s in window if t0 + k * quarter <= s[0] < t0 + (k + 1) * quarter)
+            for k in range(4)
+        ]
+        assert min(per_quarter) >= 1, per_quarter
         assert all(s[1] == 0 and s[2] == 0 for s in window), window[:5]
         assert f.gcs.mode(1, "px4") == "OFFBOARD"
         wait_for(
