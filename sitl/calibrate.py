@@ -34,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -239,6 +240,8 @@ class Flight:
         self.ekf_flags = 0
         #: command id -> result of its newest COMMAND_ACK (for error messages)
         self.acks: dict[int, int] = {}
+        #: the autopilot's newest STATUSTEXTs (for error messages)
+        self.said: deque[str] = deque(maxlen=4)
         self.target_system = 1
 
     def pump(self, seconds: float = 0.0) -> None:
@@ -263,6 +266,16 @@ class Flight:
                 self.ekf_flags = msg.flags
             elif kind == "COMMAND_ACK":
                 self.acks[int(msg.command)] = int(msg.result)
+            elif kind == "STATUSTEXT":
+                self.said.append(str(msg.text))
+
+    def state(self) -> str:
+        """What the vehicle last said of itself, for error messages."""
+        said = "; ".join(self.said) or "none"
+        return (
+            f"custom_mode {self.custom_mode()}, {'armed' if self.armed() else 'disarmed'}, "
+            f"z {self.z_m:.1f} m, newest STATUSTEXTs: {said}"
+        )
 
     def wait(
         self, what: str, cond: Callable[[], bool], timeout_s: float, tick: Callable[[], None]
@@ -271,7 +284,8 @@ class Flight:
         while not cond():
             if time.monotonic() > deadline:
                 raise CalibrationError(
-                    f"{self.sim}: timed out after {timeout_s:g} s waiting for {what}"
+                    f"{self.sim}: timed out after {timeout_s:g} s waiting for {what} "
+                    f"({self.state()})"
                 )
             tick()
 
