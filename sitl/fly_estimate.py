@@ -95,8 +95,8 @@ def bridge_table(est: FlyEstimate) -> dict[str, Any]:
 
 
 class RangeSimulator:
-    """Ranges for real firmware: on each reported position of vehicle ``sysid`` (at most
-    ``range_rate_hz`` per vehicle, on its boot clock), the slant range to the true target
+    """Ranges for real firmware: on each reported position of vehicle ``sysid`` (the first
+    in each 1 / ``range_rate_hz`` of its boot clock), the slant range to the true target
     with eq. 4's noise, as DISTANCE_SENSOR to that vehicle's bridge (``--range-source``).
 
     The truth moves on the first vehicle's boot clock (the flight's time line)."""
@@ -114,10 +114,13 @@ class RangeSimulator:
         self.dest = destinations
         self.target_at = target_at
         self._rng = np.random.default_rng([int(seed), _NOISE_STREAM])
-        self._last: dict[int, float] = {}
+        self._slot: dict[int, int] = {}
         self._codec = MavlinkCodec(1, 158)  # the sensor: MAV_COMP_ID_PERIPHERAL
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sent = 0
+        #: per vehicle: positions heard, ranges sent (the summary's ``range_simulator``)
+        self.heard: dict[int, int] = {}
+        self.sent_to: dict[int, int] = {}
 
     def on_message(self, msg: Any, time_s: float | None = None) -> None:
         if msg.get_type() != "GLOBAL_POSITION_INT" or not (msg.lat or msg.lon):
@@ -125,11 +128,18 @@ class RangeSimulator:
         sysid = msg.get_srcSystem()
         if sysid not in self.dest:
             return
+        self.heard[sysid] = self.heard.get(sysid, 0) + 1
         t = msg.time_boot_ms / 1000.0
-        last = self._last.get(sysid)
-        if last is not None and t - last < 1.0 / self.est.range_rate_hz - 1e-6:
+        # One range per 1/rate slot of the vehicle's clock: positions at the range rate
+        # with jitter still give one each (a minimum spacing would drop those a little
+        # early, and the next then comes a whole period late). A repeat, or one up to
+        # 1 s back (reordered), is no new slot; a step further back is a reboot.
+        rate = self.est.range_rate_hz
+        slot = math.floor(t * rate + 1e-6)
+        last = self._slot.get(sysid)
+        if last is not None and last - rate < slot <= last:
             return
-        self._last[sysid] = t
+        self._slot[sysid] = slot
         ned = self.frame.to_ned_m(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1000.0)
         s = float(slant_range_m(np.asarray(ned)[None, :], self.target_at(t))[0])
         z = s + math.sqrt(float(range_variance_m2(np.asarray(s), self.cfg))) * float(
@@ -139,8 +149,17 @@ class RangeSimulator:
         try:
             self._sock.sendto(data, self.dest[sysid])
             self.sent += 1
+            self.sent_to[sysid] = self.sent_to.get(sysid, 0) + 1
         except OSError:
             pass
+
+    def summary(self) -> dict[str, dict[str, int]]:
+        """Per system id: the positions it heard of the vehicle, the ranges it sent."""
+        heard, sent = self.heard, self.sent_to
+        return {
+            str(i): {"positions": heard.get(i, 0), "ranges": sent.get(i, 0)}
+            for i in sorted(self.dest)
+        }
 
     def close(self) -> None:
         self._sock.close()

@@ -62,8 +62,15 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     # the harness's status lines (the flight's progress every 5 s of wall time).
     keys = ("reason", "achieved_speed", "kept_up", "guidance_start_s", "sim_time_s",
             "wall_time_s", "eta_d", "radial_error", "spacing_error_deg", "t_conv_s",
-            "target_error_m", "nees", "pcrlb_m", "estimate_spread_m")  # fmt: skip
-    why = f"{ {k: summary.get(k) for k in keys} }\n" + "\n".join(p.stderr.splitlines()[-30:])
+            "target_error_m", "nees", "pcrlb_m", "estimate_spread_m",
+            "range_simulator")  # fmt: skip
+    log = read_log(out)
+    events = [m.data["message"] for m in log.messages if m.topic == "/events"]
+    # ... and what each bridge's tracking took in and dropped.
+    tracking = [e for e in events if e.startswith("tracking:")]
+    why = f"{ {k: summary.get(k) for k in keys} }\n" + "\n".join(
+        [*tracking, *p.stderr.splitlines()[-30:]]
+    )
     assert summary["sim"] == sim and summary["n"] == 3
     # The team flew the mission on the firmware: airborne, spread on the circle, no
     # collision. (Whether it also settles to the criteria is the guidance's business and
@@ -78,13 +85,11 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     # Every process was stopped: nothing mentions the run's folder any more.
     assert no_process_mentions(str(tmp_path))
 
-    log = read_log(out)
     states = {m.topic for m in log.messages if m.topic.endswith("/state")}
     assert len(states - {"/target/state"}) == 3, states
     # Each bridge flew its end action and saw it in the firmware's HEARTBEAT.
     ap = AUTOPILOTS[sim]
     mode = {"hold": ap.hold_mode, "land": ap.land_mode, "rtl": ap.rtl_mode}[END_ACTION[sim]]
-    events = [m.data["message"] for m in log.messages if m.topic == "/events"]
     confirmed = [e for e in events if e == f"end action: HEARTBEAT shows {mode}"]
     assert len(confirmed) == 3, [e for e in events if "end action" in e]
     analyzed = nf_log_analyze(out)
