@@ -204,6 +204,7 @@ async def _watch(
     live: bool,
     stop_requested: asyncio.Event,
     on_tick: Any = None,
+    feeds: Sequence[asyncio.Task[None]] = (),
 ) -> FlightOutcome:
     started = time.monotonic()
     # Wall-clock guard in case the simulation clock stalls (no telemetry at all).
@@ -231,6 +232,14 @@ async def _watch(
                 print(f"nf-sitl fly: {dead.spec.name} {text}", file=show, flush=True)
                 why = f"{dead.spec.name} {text.splitlines()[0].rstrip(':')}"
                 return FlightOutcome(False, status.sim_time_s, wall, why)
+            for feed in feeds:
+                # A judge link's reader runs until cancelled; one that ended raised, and
+                # the flight is no longer judged (nor ranged) for that vehicle.
+                if feed.done() and not feed.cancelled() and feed.exception() is not None:
+                    exc = feed.exception()
+                    print(f"nf-sitl fly: {feed.get_name()} failed: {exc!r}", file=show, flush=True)
+                    why = f"{feed.get_name()} failed: {exc!r}"
+                    return FlightOutcome(False, status.sim_time_s, wall, why)
             if tracker.done(status):
                 return FlightOutcome(True, status.sim_time_s, wall, "criteria held")
             if status.sim_time_s >= scenario.duration_s:
@@ -300,7 +309,7 @@ async def fly(
         journal_truth = None if truth is None else (lambda t: _journal_truth(journal, truth, t))
         outcome = await _watch(
             sup, tracker, scenario, show, show.isatty() and not verbose, stop_requested,
-            journal_truth,
+            journal_truth, feeds,
         )  # fmt: skip
         if watch is not None:
             watch.freeze()
@@ -645,6 +654,8 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     extra: dict[str, Any] = {"failsafes": list(watch.events)}
     if proxies is not None:
         extra["link_impairment"] = proxies.summary(imp)
+    if rangesim is not None:
+        extra["range_simulator"] = rangesim.summary()
     summary = summarize_flight(
         scenario, outcome, log_path, log_path.with_suffix(".png"), plan_scaled=scaled,
         extra=extra,
