@@ -142,6 +142,19 @@ def _stretches_at(local: list[Any], vx_m_s: float) -> list[tuple[np.ndarray, np.
     return [(a[:, 0], a[:, 1]) for a in (np.array(r) for r in runs if len(r) >= 2)]
 
 
+def _clock_lag_growth_s(received: list[tuple[float, float]], speed: float) -> float:
+    """How much later, against ``speed`` x wall time, the mock's clock ran at the end of
+    a flight than at its start: the least lag (wall time received - boot time / speed)
+    of the samples in the last wall second minus that in the first. A client starved
+    for a while delays some samples only, and the least lag of a second ignores them
+    (an upper bound on the failsafe's wall time did not: it failed when the client was
+    starved for 0.4 s); a mock slower than asked delays them all, by seconds here."""
+    w = np.array([r[0] for r in received])
+    lag = w - np.array([r[1] for r in received]) / speed
+    first, last = w <= w[0] + 1.0, w >= w[-1] - 1.0
+    return float(lag[last].min() - lag[first].min())
+
+
 def _fly_px4(base: int, speed: float, client: Client) -> dict[str, Any]:
     """Arm, take off, OFFBOARD at 2 m/s north, stop setpoints; return what was seen."""
     c = client
@@ -196,6 +209,9 @@ def _fly_px4(base: int, speed: float, client: Client) -> dict[str, Any]:
         "loss_wall_s": t_fail_wall - t_last_wall,
         "failsafe": fs.text,
         "local": [m for _, m in c.log if m.get_type() == "LOCAL_POSITION_NED"],
+        "received": [
+            (w, m.time_boot_ms * 1e-3) for w, m in c.log if m.get_type() == "LOCAL_POSITION_NED"
+        ],
         "modes": [hb_mode(m) for _, m in c.log if m.get_type() == "HEARTBEAT"],
     }
 
@@ -216,7 +232,10 @@ def test_offboard_loss_and_trajectory_in_sim_time_at_speed_1_and_10(
         # COM_OF_LOSS_T = 1 s of simulated time, whatever the speed.
         # Switch on the first 0.01 s integration step after COM_OF_LOSS_T.
         assert 0.995 <= run["loss_sim_s"] <= 1.015, (speed, run["loss_sim_s"])
-        assert 0.8 / speed <= run["loss_wall_s"] <= 1.0 / speed + 0.4, (speed, run)
+        # Never early in wall time either; how late the client saw it is its own lag.
+        assert run["loss_wall_s"] >= 0.8 / speed, (speed, run)
+        # The simulated clock runs at the speed asked for, over the whole flight.
+        assert abs(_clock_lag_growth_s(run["received"], speed)) < 0.25, speed
         assert "OFFBOARD" in run["modes"]
 
     def climb(run: dict[str, Any]) -> list[tuple[float, float]]:
