@@ -44,7 +44,7 @@ from typing import Any
 from bridge.errors import BridgeError, ConfigError
 from sitl.firmware import ardupilot_ports, locate, plan_ardupilot, plan_px4, prepare_px4
 from sitl.plan import ProcessSpec
-from sitl.ports import ardupilot_instance_free, port_free, px4_instance_free
+from sitl.ports import ardupilot_instance_free, free_block, px4_instance_free
 
 TRACE_FORMAT = "nf-calibration-trace/1"
 ALTITUDE_M = 10.0
@@ -103,14 +103,8 @@ class Trace:
 
 # ---------------------------------------------------------------------- firmware processes
 def _free_udp_block(n: int) -> int:
-    """A port p with p .. p+n-1 free on 127.0.0.1 (UDP)."""
-    for _ in range(200):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = int(s.getsockname()[1])
-        if base + n < 65536 and all(port_free(p) for p in range(base, base + n)):
-            return base
-    raise CalibrationError("no free block of UDP ports on 127.0.0.1")
+    """A port p with p .. p+n-1 free on 127.0.0.1 (UDP) and leased (``sitl.ports``)."""
+    return free_block(lambda base: list(range(base, base + n)), n)
 
 
 def free_instance(sim: str, first: int = 7, last: int = 60) -> int:

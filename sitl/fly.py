@@ -51,7 +51,6 @@ from sitl.fly_impair import (
     LinkPlan,
     ModeWatch,
     Proxies,
-    free_udp_ports,
     impairment_from_args,
     plan_links,
 )
@@ -65,7 +64,13 @@ from sitl.plan import (
     peers_broadcast_by_default,
     plan_flight,
 )
-from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
+from sitl.ports import (
+    find_instances,
+    find_ports,
+    free_udp_ports,
+    px4_offboard_ports,
+    px4_ports,
+)
 from sitl.scenario import SIMULATORS, Scenario, load_scenario
 from sitl.supervisor import Supervisor, describe_exit, stderr_echo
 

@@ -26,6 +26,7 @@ from bridge.guidance.config import MissionConfig
 from bridge.guidance.fisher import range_variance_m2
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.ranges import encode_range
+from sitl.ports import free_udp_ports
 from sitl.tracking import parse_velocity
 
 Array = NDArray[np.float64]
@@ -191,12 +192,6 @@ def estimate_from_args(args: Any) -> FlyEstimate | None:
     return FlyEstimate(float(args.target_prior_sigma), velocity, turn)
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def with_estimate(
     scenario: Any, est: FlyEstimate, cfg: MissionConfig, real_firmware: bool
 ) -> tuple[Any, list[int]]:
@@ -220,5 +215,5 @@ def with_estimate(
     sim = scenario.sim
     if not real_firmware:
         sim = replace(sim, extra_args=(*mock_args(est, (lat, lon), cfg, sim.seed), *sim.extra_args))
-    ports = [_free_udp_port() for _ in range(scenario.n)] if real_firmware else []
+    ports = free_udp_ports(scenario.n) if real_firmware else []
     return replace(scenario, mission=mission, bridge=bridge, sim=sim), ports

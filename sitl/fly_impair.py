@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -162,21 +161,6 @@ def plan_links(
                 a for j in range(n) if j != i for a in ("--peer", f"{HOST}:{fronts[j]}")
             )
     return LinkPlan(tuple(new_connects), tuple(peer_args), tuple(proxies))
-
-
-def free_udp_ports(count: int) -> list[int]:
-    """``count`` distinct UDP ports on loopback that were free a moment ago (bound at
-    once, so the OS hands out different ones, then released for the processes)."""
-    socks = []
-    try:
-        for _ in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            socks.append(s)
-            s.bind((HOST, 0))
-        return [int(s.getsockname()[1]) for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 class Proxies:

@@ -11,6 +11,19 @@ from, is checked free before the flight is planned:
   against a running PX4 SIH);
 - ArduPilot: instance numbers whose TCP ports 5760 + 10 I .. 5763 + 10 I are free;
 - every flight: the bridges' peer ports, ``PEER_PORT_OFFSET`` above the base.
+
+"Checked free" alone is not enough: a port is chosen now and bound later, by another
+process, and in between it is free for anyone. Two rules close that gap:
+
+- Ports are chosen between ``PORT_LOW`` and the bottom of the kernel's ephemeral range
+  (``/proc/sys/net/ipv4/ip_local_port_range``). Every socket bound to port 0, of any
+  process, gets its port from that range, so none can be given a chosen port. (A peer
+  port a test had taken by binding port 0 and closing was the base port another had
+  chosen at random; the bridge that bound second exited "Address already in use".)
+- Every chosen port is leased: this process holds an exclusive ``flock`` on a file named
+  after it (``leases_dir()``) for ``LEASE_S``, or until it exits; another process of
+  this project skips a leased port. The lease covers the time from the choice to the
+  bind; after that the bind itself keeps the port.
 """
 
 from __future__ import annotations
@@ -20,7 +33,11 @@ import fcntl
 import os
 import random
 import socket
-from collections.abc import Callable
+import tempfile
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from pathlib import Path
 
 from bridge.errors import BridgeError
 from mock_autopilot.config import local_port_offset
@@ -31,6 +48,102 @@ PX4_LOCK = "/tmp/px4_lock-{}"
 # Instance numbers tried for real firmware: PX4 gives instance I the system id I + 1
 # before our script overrides it, so stay below 250; ArduPilot's ports must stay < 65536.
 MAX_INSTANCE = 240
+
+
+PORT_LOW = 20000
+#: How long a chosen port stays leased (s): ample for the processes it is for to start.
+LEASE_S = 30.0
+_EPHEMERAL_RANGE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+_held: deque[tuple[float, int]] = deque()  # (leased at, fd) of this process's leases
+
+
+def ephemeral_low() -> int:
+    """The lowest port the kernel gives a socket bound to port 0 (Linux's default 32768
+    where the file cannot be read)."""
+    try:
+        return int(_EPHEMERAL_RANGE.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def port_high() -> int:
+    """The first port above those this module chooses from."""
+    high = ephemeral_low()
+    if high - PORT_LOW < 4000:
+        raise BridgeError(
+            f"the kernel's ephemeral ports start at {high}: fewer than 4000 ports above "
+            f"{PORT_LOW} are left to choose from; raise the low end of "
+            f"{_EPHEMERAL_RANGE} (sysctl net.ipv4.ip_local_port_range)"
+        )
+    return high
+
+
+def leases_dir() -> Path:
+    d = Path(tempfile.gettempdir()) / f"nf-port-leases-{os.getuid()}"
+    d.mkdir(mode=0o700, exist_ok=True)
+    return d
+
+
+def _expire(now: float) -> None:
+    while _held and _held[0][0] <= now - LEASE_S:
+        os.close(_held.popleft()[1])
+
+
+def lease(ports: Iterable[int]) -> bool:
+    """Lease every one of ``ports`` for this process, or none (False: one is leased by
+    another process)."""
+    now = time.monotonic()
+    _expire(now)
+    d = leases_dir()
+    taken: list[int] = []
+    for p in ports:
+        fd = os.open(d / str(p), os.O_CREAT | os.O_RDWR, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            for t in taken:
+                os.close(t)
+            return False
+        taken.append(fd)
+    _held.extend((now, fd) for fd in taken)
+    return True
+
+
+def reserve(ports: list[int]) -> bool:
+    """Lease ``ports`` and check that each can be bound now (UDP): True if all of them
+    are this process's to hand out."""
+    if not lease(ports):
+        return False
+    return all(port_free(p) for p in ports)
+
+
+def free_udp_ports(count: int, rng: random.Random | None = None) -> list[int]:
+    """``count`` distinct UDP ports on loopback, free and leased (see the module's text):
+    for processes to bind later."""
+    rng = rng or random.Random()
+    high = port_high()
+    out: list[int] = []
+    for _ in range(200 * count):
+        if len(out) == count:
+            return out
+        p = rng.randrange(PORT_LOW, high)
+        if p not in out and reserve([p]):
+            out.append(p)
+    raise BridgeError(f"no {count} free UDP ports found on 127.0.0.1 in {PORT_LOW}..{high - 1}")
+
+
+def free_block(ports_at: Callable[[int], list[int]], span: int, step: int = 1,
+               rng: random.Random | None = None) -> int:  # fmt: skip
+    """A base port b, b + ``span`` below the ephemeral range, whose ``ports_at(b)`` are
+    all free and now leased."""
+    rng = rng or random.Random()
+    high = port_high()
+    for _ in range(200):
+        base = rng.randrange(PORT_LOW, high - span, step)
+        if reserve(ports_at(base)):
+            return base
+    raise BridgeError(f"no free block of UDP ports found on 127.0.0.1 in {PORT_LOW}..{high - 1}")
 
 
 def port_free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
@@ -64,15 +177,14 @@ def find_ports(
     autopilot_ports: Callable[[int, int], list[int]] = mock_ports,
 ) -> Ports:
     """A base port whose autopilot and peer ranges are all free on loopback."""
-    rng = rng or random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - PEER_PORT_OFFSET - 3 * n, 100)
-        wanted = autopilot_ports(base, n)
+
+    def wanted(base: int) -> list[int]:
         # n unicast peer ports and the broadcast one above them (sitl.plan)
-        wanted += list(range(base + PEER_PORT_OFFSET, base + PEER_PORT_OFFSET + n + 1))
-        if all(port_free(p) for p in wanted):
-            return Ports(base=base, gcs=gcs_port, peer_base=base + PEER_PORT_OFFSET)
-    raise BridgeError("no free block of UDP ports found on 127.0.0.1")
+        peers = range(base + PEER_PORT_OFFSET, base + PEER_PORT_OFFSET + n + 1)
+        return [*autopilot_ports(base, n), *peers]
+
+    base = free_block(wanted, PEER_PORT_OFFSET + 3 * n + 1, step=100, rng=rng)
+    return Ports(base=base, gcs=gcs_port, peer_base=base + PEER_PORT_OFFSET)
 
 
 def px4_instance_free(instance: int) -> bool:

@@ -7,7 +7,6 @@ OS (port 0) or are probed free, so parallel test runs do not collide.
 from __future__ import annotations
 
 import math
-import random
 import socket
 import subprocess
 import sys
@@ -25,34 +24,22 @@ from bridge.guidance import MissionConfig
 from bridge.guidance.metrics import metric_series
 from bridge.mavlink.autopilots import AUTOPILOTS
 from bridge.mavlink.codec import MavlinkCodec, datagram_frames, frame_msgid
+from sitl.ports import free_block, free_udp_ports
 
 BIN = Path(sys.executable).parent
 HOME = (47.397742, 8.545594, 488.0)
 
 
 def free_base_port(n: int) -> int:
-    """A base port P with P..P+n-1 and P+40..P+40+n-1 free for UDP right now."""
-    for _ in range(200):
-        base = random.randrange(20000, 60000)
-        socks = []
-        try:
-            for p in [*range(base, base + n), *range(base + 40, base + 40 + n)]:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("0.0.0.0", p))
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-        return base
-    raise RuntimeError("no free port range")
+    """A base port P with P..P+n-1 and P+40..P+40+n-1 free for UDP and leased
+    (``sitl.ports``: chosen below the kernel's ephemeral range)."""
+    return free_block(lambda b: [*range(b, b + n), *range(b + 40, b + 40 + n)], 40 + n)
 
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A UDP port for a process to bind later: free, leased and never one that a socket
+    bound to port 0 could be given meanwhile (``sitl.ports``)."""
+    return free_udp_ports(1)[0]
 
 
 def wait_for(

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import random
 import socket
 import subprocess
 import sys
@@ -14,34 +12,23 @@ from typing import Any
 
 from bridge.mavlink.codec import MavlinkCodec
 from mock_autopilot.config import local_port_offset
+from sitl.ports import free_block
 
 MOCK = [sys.executable, "-m", "mock_autopilot.cli"]
 
 
-def _port_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("0.0.0.0", port))
-    except OSError:
-        return False
-    finally:
-        s.close()
-    return True
-
-
 def free_base_port(vehicles: int = 1, extra: int = 0) -> int:
     """A base port P with the mock's ports for ``vehicles`` (P+i and its local ports) and
-    ``extra`` more above them, from P+80 (P+500 above 40 vehicles), free."""
-    rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    ``extra`` more above them, from P+80 (P+500 above 40 vehicles), free and leased
+    (``sitl.ports``: chosen below the kernel's ephemeral range)."""
     offset = local_port_offset(vehicles)
     above = 80 if offset == 40 else 2 * offset
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - 600)
-        ports = [base + i for i in range(vehicles)] + [base + offset + i for i in range(vehicles)]
-        ports += [base + above + i for i in range(extra)]
-        if all(_port_free(p) for p in ports):
-            return base
-    raise RuntimeError("no free UDP port range found")
+
+    def ports(base: int) -> list[int]:
+        own = [base + i for i in range(vehicles)] + [base + offset + i for i in range(vehicles)]
+        return own + [base + above + i for i in range(extra)]
+
+    return free_block(ports, above + extra + vehicles)
 
 
 class MockProcess:
