@@ -118,7 +118,6 @@ class RangeSimulator:
         self._slot: dict[int, int] = {}
         self._codec = MavlinkCodec(1, 158)  # the sensor: MAV_COMP_ID_PERIPHERAL
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sent = 0
         #: per vehicle: positions heard, ranges sent (the summary's ``range_simulator``)
         self.heard: dict[int, int] = {}
         self.sent_to: dict[int, int] = {}
@@ -149,7 +148,6 @@ class RangeSimulator:
         data = self._codec.encode(encode_range(self._codec.mav, msg.time_boot_ms, z))
         try:
             self._sock.sendto(data, self.dest[sysid])
-            self.sent += 1
             self.sent_to[sysid] = self.sent_to.get(sysid, 0) + 1
         except OSError:
             pass
