@@ -125,11 +125,11 @@ def free_udp_ports(count: int, rng: random.Random | None = None) -> list[int]:
     high = port_high()
     out: list[int] = []
     for _ in range(200 * count):
-        if len(out) == count:
-            return out
         p = rng.randrange(PORT_LOW, high)
         if p not in out and reserve([p]):
             out.append(p)
+            if len(out) == count:
+                return out
     raise BridgeError(f"no {count} free UDP ports found on 127.0.0.1 in {PORT_LOW}..{high - 1}")
 
 
