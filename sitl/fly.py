@@ -240,10 +240,9 @@ async def _watch(
             for feed in feeds:
                 # A judge link's reader runs until cancelled; one that ended raised, and
                 # the flight is no longer judged (nor ranged) for that vehicle.
-                if feed.done() and not feed.cancelled() and feed.exception() is not None:
-                    exc = feed.exception()
-                    print(f"nf-sitl fly: {feed.get_name()} failed: {exc!r}", file=show, flush=True)
+                if feed.done() and not feed.cancelled() and (exc := feed.exception()):
                     why = f"{feed.get_name()} failed: {exc!r}"
+                    print(f"nf-sitl fly: {why}", file=show, flush=True)
                     return FlightOutcome(False, status.sim_time_s, wall, why)
             if tracker.done(status):
                 return FlightOutcome(True, status.sim_time_s, wall, "criteria held")

@@ -1,7 +1,8 @@
 """Test helpers: run a mock autopilot and bridges as real processes, listen on the GCS port.
 
-Everything is stopped by :class:`Fleet.close` (terminate, wait, kill). Ports come from the
-OS (port 0) or are probed free, so parallel test runs do not collide.
+Everything is stopped by :class:`Fleet.close` (terminate, wait, kill). Ports that a process
+binds later come from ``sitl.ports`` (below the kernel's ephemeral range, free and leased),
+so parallel test runs do not collide.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from bridge.guidance import MissionConfig
 from bridge.guidance.metrics import metric_series
 from bridge.mavlink.autopilots import AUTOPILOTS
 from bridge.mavlink.codec import MavlinkCodec, datagram_frames, frame_msgid
-from sitl.ports import free_block, free_udp_ports
+from sitl.ports import free_block, free_udp_ports, mock_ports
 
 BIN = Path(sys.executable).parent
 HOME = (47.397742, 8.545594, 488.0)
@@ -33,7 +34,7 @@ HOME = (47.397742, 8.545594, 488.0)
 def free_base_port(n: int) -> int:
     """A base port P with P..P+n-1 and P+40..P+40+n-1 free for UDP and leased
     (``sitl.ports``: chosen below the kernel's ephemeral range)."""
-    return free_block(lambda b: [*range(b, b + n), *range(b + 40, b + 40 + n)], 40 + n)
+    return free_block(lambda b: mock_ports(b, n), 40 + n)
 
 
 def free_udp_port() -> int:

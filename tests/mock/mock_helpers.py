@@ -12,7 +12,7 @@ from typing import Any
 
 from bridge.mavlink.codec import MavlinkCodec
 from mock_autopilot.config import local_port_offset
-from sitl.ports import free_block
+from sitl.ports import free_block, mock_ports
 
 MOCK = [sys.executable, "-m", "mock_autopilot.cli"]
 
@@ -25,8 +25,7 @@ def free_base_port(vehicles: int = 1, extra: int = 0) -> int:
     above = 80 if offset == 40 else 2 * offset
 
     def ports(base: int) -> list[int]:
-        own = [base + i for i in range(vehicles)] + [base + offset + i for i in range(vehicles)]
-        return own + [base + above + i for i in range(extra)]
+        return [*mock_ports(base, vehicles), *range(base + above, base + above + extra)]
 
     return free_block(ports, above + extra + vehicles)
 
