@@ -10,7 +10,14 @@ Set-up: one ``nf-sitl fly`` (the harness, with its flight log and every bridge's
 time (user + system, psutil) of every process of the flight is read, and again
 ``--window`` wall seconds later: cost = CPU seconds / wall seconds, in % of one core.
 Processes are told apart by their command line (``nf-bridge``, ``mock-autopilot``, a PX4
-``px4`` binary, the harness itself). The flight is then stopped with SIGINT.
+``px4`` binary, the harness itself). The flight is then stopped with SIGINT. Beside
+each process's cost: ``of_which_system`` (kernel time) and ``wakeups_per_s`` (voluntary
+context switches: how often it slept and was woken).
+
+Baseline in the same window: ``empty_loop``, an asyncio process that only wakes (200
+times a second: a timer and a datagram to itself, each 100 Hz), the cost of an event loop
+before any work. ``bridge_over_empty_loop`` is the bridge's cost in those units, which
+moves less with the state of a shared machine than % of a core does.
 
 ``--profile OUT``: py-spy (``pip install py-spy``) samples bridge 0 over the same window,
 on-CPU samples only, and OUT gets the collapsed stacks; the top functions by own and by
@@ -64,12 +71,46 @@ def flight_processes(harness: psutil.Process) -> dict[int, tuple[str, psutil.Pro
     return found
 
 
+#: The baseline beside the flight: an asyncio loop that does nothing but wake, 100 times a
+#: second on a timer and 100 times on a datagram it sent itself (what a bridge's loop
+#: costs before any work). Its cost moves with the machine's state as the flight's does.
+EMPTY_LOOP = """
+import asyncio, socket
+class P(asyncio.DatagramProtocol):
+    def datagram_received(self, data, addr): pass
+async def main():
+    loop = asyncio.get_running_loop()
+    tr, _ = await loop.create_datagram_endpoint(P, local_addr=("127.0.0.1", 0))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    dest = tr.get_extra_info("sockname")
+    while True:
+        await asyncio.sleep(0.005)
+        tx.sendto(bytes(52), dest)
+asyncio.run(main())
+"""
+
+
 def cpu_s(p: psutil.Process) -> float | None:
     try:
         t = p.cpu_times()
     except psutil.Error:
         return None
     return float(t.user + t.system)
+
+
+def system_s(p: psutil.Process) -> float | None:
+    try:
+        return float(p.cpu_times().system)
+    except psutil.Error:
+        return None
+
+
+def wakeups(p: psutil.Process) -> int | None:
+    """Voluntary context switches so far: one per time the process slept and was woken."""
+    try:
+        return int(p.num_ctx_switches().voluntary)
+    except psutil.Error:
+        return None
 
 
 def summarize_profile(collapsed: Path, top: int = 15) -> dict[str, list[tuple[str, float]]]:
@@ -134,6 +175,7 @@ def main() -> int:
 
     threading.Thread(target=watch_status, daemon=True).start()
     record: dict[str, object] = {}
+    empty: subprocess.Popen[bytes] | None = None
     try:
         if not in_control.wait(args.control_timeout):
             print("no control within --control-timeout; last lines:", *tail, sep="\n  ")
@@ -152,24 +194,39 @@ def main() -> int:
                  "--rate", "200", "--nonblocking"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )  # fmt: skip
-        before = {pid: cpu_s(p) for pid, (_, p) in procs.items()}
+        empty = subprocess.Popen([sys.executable, "-c", EMPTY_LOOP])
+        procs[empty.pid] = ("empty_loop", psutil.Process(empty.pid))
+        time.sleep(1.0)  # its start-up is not part of the window
+        before = {pid: (cpu_s(p), wakeups(p), system_s(p)) for pid, (_, p) in procs.items()}
         t0 = time.monotonic()
         time.sleep(args.window)
-        after = {pid: cpu_s(p) for pid, (_, p) in procs.items()}
+        after = {pid: (cpu_s(p), wakeups(p), system_s(p)) for pid, (_, p) in procs.items()}
         wall = time.monotonic() - t0
         per_kind: dict[str, list[float]] = collections.defaultdict(list)
+        wakes: dict[str, list[float]] = collections.defaultdict(list)
+        system: dict[str, list[float]] = collections.defaultdict(list)
         for pid, (kind, _) in procs.items():
-            b, a = before[pid], after[pid]
+            (b, wb, sb), (a, wa, sa) = before[pid], after[pid]
             if b is not None and a is not None:
                 per_kind[kind].append(100.0 * (a - b) / wall)
+            if sb is not None and sa is not None:
+                system[kind].append(100.0 * (sa - sb) / wall)
+            if wb is not None and wa is not None:
+                wakes[kind].append((wa - wb) / wall)
         record = {
             "setup": {"vehicles": args.vehicles, "sim": args.sim, "speed": args.speed,
                       "window_s": round(wall, 2), "extra": args.extra},
             "load_start": [round(x, 2) for x in load_start],
         }  # fmt: skip
         for kind, pcts in sorted(per_kind.items()):
+            w, sy = wakes.get(kind, []), system.get(kind, [])
             record[kind] = {"n": len(pcts), "mean_pct_core": round(sum(pcts) / len(pcts), 2),
-                            "each": [round(x, 2) for x in pcts]}  # fmt: skip
+                            "each": [round(x, 2) for x in pcts],
+                            "of_which_system": round(sum(sy) / len(sy), 2) if sy else None,
+                            "wakeups_per_s": round(sum(w) / len(w), 1) if w else None}  # fmt: skip
+        if "bridge" in per_kind:
+            b = record["bridge"]["mean_pct_core"]  # type: ignore[index]
+            record["bridge_over_empty_loop"] = round(b / record["empty_loop"]["mean_pct_core"], 2)  # type: ignore[index]
         if "bridge" in per_kind and "px4" in per_kind:
             b = record["bridge"]["mean_pct_core"]  # type: ignore[index]
             record["bridge_over_px4"] = round(b / record["px4"]["mean_pct_core"], 3)  # type: ignore[index]
@@ -178,6 +235,9 @@ def main() -> int:
             if args.profile is not None and args.profile.exists():
                 record["profile_bridge0"] = summarize_profile(args.profile)
     finally:
+        if empty is not None:
+            empty.kill()
+            empty.wait(10)
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
             try:

@@ -189,11 +189,14 @@ class BridgeConfig:
                 "PX4 leaves OFFBOARD after 1 s without a setpoint (COM_OF_LOSS_T); "
                 "10 a second leave room for lost datagrams",
             )
-        if self.peer_timeout_s <= 1.0 / self.peer_rate_hz:
+        # A report carries one own fix, so reports come at most as fast as the fixes.
+        report_hz = min(self.peer_rate_hz, self.position_rate_hz)
+        if self.peer_timeout_s <= 1.0 / report_hz:
             raise ConfigError(
                 "peer_timeout_s",
                 self.peer_timeout_s,
-                f"must exceed one peer period (1/{self.peer_rate_hz:g} Hz)",
+                f"must exceed one peer period (1/{report_hz:g} Hz: the lower of the peer "
+                "and position rates)",
                 "use at least 3 periods",
             )
         memory = self.obstacle_memory_s

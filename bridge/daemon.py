@@ -151,6 +151,7 @@ class Daemon:
         self.ekf_flags: int | None = None
         self.gpi: Any = None
         self.gpi_at_s: float | None = None
+        self._peer_sent_tb_ms: int | None = None  # the fix last reported to the peers
         self.rel_alt_m: float | None = None
         self.own_ne_m: NDArray[np.float64] | None = None
         self.home_alt_m: float | None = None
@@ -286,6 +287,7 @@ class Daemon:
         if self._control_due:
             self._control_due = False
             self._control(self.now())
+            self._report_to_peers(self.gpi)
 
     def _check_stall(self, wall_s: float) -> None:
         late_s = self.stall.judge(wall_s, self.now(), self.time_rate())
@@ -360,6 +362,21 @@ class Daemon:
                 armed=self.armed, phase=self.machine.phase.value,
             )  # fmt: skip
         self._control_due = True  # once the whole batch is read (_on_link_batch)
+
+    def _report_to_peers(self, gpi: Any) -> None:
+        """The newest own fix to the peers once a read is done, at most ``--peer-rate`` of
+        the fixes' own time: a report is as fresh as its fix, and it goes out in the
+        wake-up that read it (a timer of its own woke the process 10 more times a second
+        and re-sent fixes, docs/benchmarks.md). After a stall only the newest fix of the
+        backlog goes; a fix is never sent twice. Half a position period of tolerance keeps
+        the rate when the fixes come at exactly it; a clock that went back (a reboot)
+        starts again."""
+        tb_ms = int(gpi.time_boot_ms)
+        last = self._peer_sent_tb_ms
+        min_gap_ms = 1000.0 / self.cfg.peer_rate_hz - 500.0 / self.cfg.position_rate_hz
+        if last is None or tb_ms < last or tb_ms - last >= max(min_gap_ms, 1.0):
+            self._peer_sent_tb_ms = tb_ms
+            self.exchange.send_position(gpi)
 
     def _on_ekf(self, msg: Any) -> None:
         self.ekf_flags = int(msg.flags)
@@ -715,18 +732,6 @@ class Daemon:
             woke = time.monotonic()
         return woke
 
-    async def _peer_loop(self) -> None:
-        while True:
-            period_wall = 1.0 / (self.cfg.peer_rate_hz * self.time_rate())
-            now = self.now()
-            if (
-                self.gpi is not None
-                and self.gpi_at_s is not None
-                and now - self.gpi_at_s <= self.cfg.position_timeout_s
-            ):
-                self.exchange.send_position(self.gpi)
-            await asyncio.sleep(period_wall)
-
     def _spawn(self, coro: Any) -> None:
         task = asyncio.ensure_future(coro)
         self._tasks.add(task)
@@ -840,7 +845,6 @@ class Daemon:
                 await self.tracking.open()
             self.event("info", f"listening on {self.spec}; waiting for an autopilot HEARTBEAT")
             tick = asyncio.ensure_future(self._tick_loop())
-            peer = asyncio.ensure_future(self._peer_loop())
             stopper = asyncio.ensure_future(stop.wait())
             try:
                 await asyncio.wait({tick, stopper}, return_when=asyncio.FIRST_COMPLETED)
@@ -855,9 +859,9 @@ class Daemon:
                     return Outcome.GEOFENCE
                 raise StartupFailed(self.machine.failure or "start-up failed")
             finally:
-                for t in (tick, peer, stopper, *self._tasks):
+                for t in (tick, stopper, *self._tasks):
                     t.cancel()
-                await asyncio.gather(tick, peer, stopper, *self._tasks, return_exceptions=True)
+                await asyncio.gather(tick, stopper, *self._tasks, return_exceptions=True)
         finally:
             self.event("info", self.end_summary())
             for summary in self.signing.summaries():

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pymap3d
 from numpy.typing import NDArray
+
+WGS84 = pymap3d.Ellipsoid.from_name("wgs84")  # pymap3d's default, made once
 
 
 @dataclass(frozen=True)
@@ -23,12 +26,19 @@ class MissionFrame:
     lon0_deg: float
     alt0_m: float
 
+    @cached_property
+    def _origin_ecef_m(self) -> tuple[float, float, float]:
+        x, y, z = pymap3d.geodetic2ecef(self.lat0_deg, self.lon0_deg, self.alt0_m, WGS84)
+        return float(x), float(y), float(z)
+
     def to_ned_m(self, lat_deg: float, lon_deg: float, alt_m: float) -> NDArray[np.float64]:
-        """(north_m, east_m, down_m) of a geodetic point."""
-        n, e, d = pymap3d.geodetic2ned(
-            lat_deg, lon_deg, alt_m, self.lat0_deg, self.lon0_deg, self.alt0_m
-        )
-        return np.array([float(n), float(e), float(d)], dtype=np.float64)
+        """(north_m, east_m, down_m) of a geodetic point: pymap3d's geodetic2ned, with the
+        origin's ECEF position worked out once (it runs for every own fix and every peer
+        report; half its cost was the origin, docs/benchmarks.md)."""
+        x, y, z = pymap3d.geodetic2ecef(lat_deg, lon_deg, alt_m, WGS84)
+        x0, y0, z0 = self._origin_ecef_m
+        e, n, u = pymap3d.uvw2enu(x - x0, y - y0, z - z0, self.lat0_deg, self.lon0_deg)
+        return np.array([float(n), float(e), -float(u)], dtype=np.float64)
 
     def to_ne_m(self, lat_deg: float, lon_deg: float) -> NDArray[np.float64]:
         """(north_m, east_m) of a point at the origin's altitude."""

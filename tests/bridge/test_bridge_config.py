@@ -124,6 +124,8 @@ def test_scenario_vehicle_out_of_range(tmp_path: Path) -> None:
         ({"end_action": "crash"}, "end_action"),
         ({"time_scale": 0.0}, "time_scale"),
         ({"peer_timeout_s": 0.05}, "peer_timeout_s"),
+        # Reports carry fixes: at 2 fixes a second a 0.4 s timeout drops every peer.
+        ({"peer_timeout_s": 0.4, "position_rate_hz": 2.0}, "peer_timeout_s"),
         ({"geofence_radius_m": 10.0}, "geofence_radius_m"),
         ({"obstacle_memory_s": -1.0}, "obstacle_memory_s"),
         ({"drift_tau_s": 0.0}, "drift_tau_s"),

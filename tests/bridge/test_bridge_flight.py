@@ -4,8 +4,10 @@ five at 4)."""
 
 from __future__ import annotations
 
+import contextlib
 import re
 import signal
+import socket
 import subprocess
 import time
 from collections.abc import Iterator
@@ -16,6 +18,7 @@ import pytest
 from bridge_fleet import BIN, Fleet, LinkProxy, PtyBridge, free_udp_port, wait_for
 
 from bridge.flightlog.reader import read_log
+from bridge.mavlink.codec import MavlinkCodec
 
 pytestmark = pytest.mark.slow
 
@@ -328,3 +331,40 @@ def test_serial_link_flies(fleet_factory: list[Fleet], tmp_path: Path) -> None:
     finally:
         f.close()
         pty.close()
+
+
+@pytest.mark.parametrize(("peer_rate", "gap_ms"), [(None, 200), ("2.5", 400)])
+def test_peer_reports_carry_each_fix_once_at_most_the_peer_rate(
+    fleet_factory: list[Fleet], tmp_path: Path, peer_rate: str | None, gap_ms: int
+) -> None:
+    """A report goes out with the fix it carries: never the same fix twice (the peer rate,
+    10 by default, is above the fleet's 5 Hz of fixes), and at --peer-rate 2.5 every
+    other fix. Read from the reports' time_boot_ms on a socket of the test's own."""
+    f = make(fleet_factory, tmp_path, 1, "px4", speed=2.0)
+    port = free_udp_port()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", port))
+    rx.settimeout(0.2)
+    extra = ["--peer", f"127.0.0.1:{port}"] + (["--peer-rate", peer_rate] if peer_rate else [])
+    codec = MavlinkCodec(255, 0)
+    stamps: list[int] = []
+    try:
+        f.start_mock()
+        f.start_bridge(0, *extra)
+        wait_for(lambda: in_control(f, 1, "px4"), 60, "control")
+        deadline = time.monotonic() + 6.0  # 12 s simulated
+        while time.monotonic() < deadline:
+            with contextlib.suppress(TimeoutError):
+                data = rx.recv(2048)
+                stamps += [
+                    int(m.time_boot_ms)
+                    for m in codec.parse_buffer(data)
+                    if m.get_type() == "GLOBAL_POSITION_INT"
+                ]
+    finally:
+        rx.close()
+    gaps = np.diff(stamps)
+    assert len(stamps) >= 20, (stamps, f.log("bridge0")[-1500:])
+    # A fix twice would be a gap of 0; faster than the rate, a gap below the period.
+    assert gaps.min() >= gap_ms - 110, gaps
+    assert np.median(gaps) == pytest.approx(gap_ms, abs=5), gaps

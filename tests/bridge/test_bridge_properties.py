@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pymap3d
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -50,6 +51,21 @@ def test_frame_round_trip(n: float, e: float, d: float) -> None:
     lat, lon, alt = f.to_geodetic(n, e, d)
     back = f.to_ned_m(lat, lon, alt)
     assert np.allclose(back, [n, e, d], atol=1e-3)
+
+
+@given(
+    st.floats(-80, 80), st.floats(-180, 180), st.floats(-400, 9000),
+    st.floats(-0.2, 0.2), st.floats(-0.2, 0.2), st.floats(-300, 3000),
+)  # fmt: skip
+def test_frame_is_pymap3d_geodetic2ned(
+    lat0: float, lon0: float, alt0: float, dlat: float, dlon: float, dalt: float
+) -> None:
+    # The frame caches its origin's ECEF position; the answer must stay pymap3d's own.
+    f = MissionFrame(lat0, lon0, alt0)
+    point = (lat0 + dlat, lon0 + dlon, alt0 + dalt)
+    for _ in range(2):  # the second call uses the cached origin
+        want = pymap3d.geodetic2ned(*point, lat0, lon0, alt0)
+        assert np.allclose(f.to_ned_m(*point), want, rtol=0, atol=1e-6)
 
 
 @given(st.floats(1, 500), st.floats(-math.pi, math.pi))
