@@ -12,6 +12,7 @@ import pytest
 from bridge.guidance import MissionConfig
 from sitl import cli, parallel, sweep
 from sitl.batch import simulate
+from sitl.ports import free_udp_ports, port_free
 
 # Four seeds (every batch splits, and --chunk 1 gives one task a seed) and 30 s: enough
 # for records that differ from run to run in every float; the test sweeps eight times,
@@ -85,10 +86,12 @@ def test_estimate_batches_give_the_serial_records(scheduler: str) -> None:
 
 
 def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
+    """A TCP port nothing listens on: leased below the ephemeral range (sitl.ports), so
+    neither a socket bound to port 0 nor another process of the project takes it."""
+    for port in free_udp_ports(8):
+        if port_free(port, socket.SOCK_STREAM):
+            return port
+    raise AssertionError("no free TCP port among 8 leased ones")
 
 
 @pytest.mark.parametrize(
