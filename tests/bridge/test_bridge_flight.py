@@ -333,6 +333,30 @@ def test_serial_link_flies(fleet_factory: list[Fleet], tmp_path: Path) -> None:
         pty.close()
 
 
+class PeerReports:
+    """The own-position reports a bridge sends to one extra ``--peer``: a socket of the
+    test's own, read for ``seconds`` of wall time; their fixes' time_boot_ms."""
+
+    def __init__(self) -> None:
+        self.port = free_udp_port()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", self.port))
+        self.sock.settimeout(0.2)
+        self.codec = MavlinkCodec(255, 0)
+        self.stamps: list[int] = []
+
+    def read_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            with contextlib.suppress(TimeoutError):
+                data = self.sock.recv(2048)
+                self.stamps += [
+                    int(m.time_boot_ms)
+                    for m in self.codec.parse_buffer(data)
+                    if m.get_type() == "GLOBAL_POSITION_INT"
+                ]
+
+
 @pytest.mark.parametrize(("peer_rate", "gap_ms"), [(None, 200), ("2.5", 400)])
 def test_peer_reports_carry_each_fix_once_at_most_the_peer_rate(
     fleet_factory: list[Fleet], tmp_path: Path, peer_rate: str | None, gap_ms: int
@@ -341,30 +365,44 @@ def test_peer_reports_carry_each_fix_once_at_most_the_peer_rate(
     10 by default, is above the fleet's 5 Hz of fixes), and at --peer-rate 2.5 every
     other fix. Read from the reports' time_boot_ms on a socket of the test's own."""
     f = make(fleet_factory, tmp_path, 1, "px4", speed=2.0)
-    port = free_udp_port()
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", port))
-    rx.settimeout(0.2)
-    extra = ["--peer", f"127.0.0.1:{port}"] + (["--peer-rate", peer_rate] if peer_rate else [])
-    codec = MavlinkCodec(255, 0)
-    stamps: list[int] = []
+    reports = PeerReports()
+    extra = ["--peer", f"127.0.0.1:{reports.port}"]
     try:
         f.start_mock()
-        f.start_bridge(0, *extra)
+        f.start_bridge(0, *extra, *(["--peer-rate", peer_rate] if peer_rate else []))
         wait_for(lambda: in_control(f, 1, "px4"), 60, "control")
-        deadline = time.monotonic() + 6.0  # 12 s simulated
-        while time.monotonic() < deadline:
-            with contextlib.suppress(TimeoutError):
-                data = rx.recv(2048)
-                stamps += [
-                    int(m.time_boot_ms)
-                    for m in codec.parse_buffer(data)
-                    if m.get_type() == "GLOBAL_POSITION_INT"
-                ]
+        reports.read_for(6.0)  # 12 s simulated
     finally:
-        rx.close()
+        reports.sock.close()
+    stamps = reports.stamps
     gaps = np.diff(stamps)
     assert len(stamps) >= 20, (stamps, f.log("bridge0")[-1500:])
     # A fix twice would be a gap of 0; faster than the rate, a gap below the period.
     assert gaps.min() >= gap_ms - 110, gaps
     assert np.median(gaps) == pytest.approx(gap_ms, abs=5), gaps
+
+
+def test_after_a_stall_only_the_newest_fix_goes_to_the_peers(
+    fleet_factory: list[Fleet], tmp_path: Path
+) -> None:
+    """SIGSTOP for 1 s wall (2 s simulated, 10 fixes queue up), then SIGCONT: the backlog
+    is read at once and the peers get its newest fix, not each old one in turn."""
+    f = make(fleet_factory, tmp_path, 1, "px4", speed=2.0)
+    reports = PeerReports()
+    try:
+        f.start_mock()
+        f.start_bridge(0, "--peer", f"127.0.0.1:{reports.port}")
+        wait_for(lambda: in_control(f, 1, "px4"), 60, "control")
+        reports.read_for(1.0)
+        f.procs["bridge0"].send_signal(signal.SIGSTOP)
+        try:
+            reports.read_for(1.0)
+        finally:
+            f.procs["bridge0"].send_signal(signal.SIGCONT)
+        reports.read_for(2.0)
+    finally:
+        reports.sock.close()
+    gaps = np.diff(reports.stamps)
+    across = int(np.argmax(gaps))  # the last report before the stop to the first after
+    assert gaps[across] >= 1600, gaps  # each queued fix in turn: gaps of 200
+    assert np.median(gaps[across + 1 :]) == pytest.approx(200, abs=5), gaps
