@@ -44,6 +44,19 @@ def test_time_lower_bound_known_cases() -> None:
     assert time_lower_bound_s(out, target, CFG) == pytest.approx(25.0 / 5.0, rel=1e-4)
 
 
+def test_remembered_lower_bound_follows_the_values_not_the_array() -> None:
+    # The search is remembered by the starts' values: the same array changed in place
+    # must give the new answer, and equal values in another array the same one.
+    target = np.array([20.0, -30.0])
+    q = slots_ne_m(5, 0.4, target, CFG)
+    assert time_lower_bound_s(q, target, CFG) == pytest.approx(0.0, abs=1e-6)
+    q *= 1.5  # in place: 25 m further out than the slots, about the origin
+    pushed = time_lower_bound_s(q, target, CFG)
+    assert pushed > 1.0
+    assert time_lower_bound_s(q.copy(), target.copy(), CFG) == pushed
+    assert time_lower_bound_s(q, target, MissionConfig(radius_m=80.0)) != pushed
+
+
 def test_spacing_error_known_values() -> None:
     def at(deg: list[float]) -> np.ndarray:
         b = np.radians(deg)
