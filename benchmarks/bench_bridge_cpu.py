@@ -90,27 +90,15 @@ asyncio.run(main())
 """
 
 
-def cpu_s(p: psutil.Process) -> float | None:
+def sample(p: psutil.Process) -> tuple[float, float, int] | None:
+    """CPU seconds so far (user + system), of which system, and voluntary context
+    switches (one per time the process slept and was woken); None once it is gone."""
     try:
         t = p.cpu_times()
+        woken = p.num_ctx_switches().voluntary
     except psutil.Error:
         return None
-    return float(t.user + t.system)
-
-
-def system_s(p: psutil.Process) -> float | None:
-    try:
-        return float(p.cpu_times().system)
-    except psutil.Error:
-        return None
-
-
-def wakeups(p: psutil.Process) -> int | None:
-    """Voluntary context switches so far: one per time the process slept and was woken."""
-    try:
-        return int(p.num_ctx_switches().voluntary)
-    except psutil.Error:
-        return None
+    return float(t.user + t.system), float(t.system), int(woken)
 
 
 def summarize_profile(collapsed: Path, top: int = 15) -> dict[str, list[tuple[str, float]]]:
@@ -197,39 +185,35 @@ def main() -> int:
         empty = subprocess.Popen([sys.executable, "-c", EMPTY_LOOP])
         procs[empty.pid] = ("empty_loop", psutil.Process(empty.pid))
         time.sleep(1.0)  # its start-up is not part of the window
-        before = {pid: (cpu_s(p), wakeups(p), system_s(p)) for pid, (_, p) in procs.items()}
+        before = {pid: sample(p) for pid, (_, p) in procs.items()}
         t0 = time.monotonic()
         time.sleep(args.window)
-        after = {pid: (cpu_s(p), wakeups(p), system_s(p)) for pid, (_, p) in procs.items()}
+        after = {pid: sample(p) for pid, (_, p) in procs.items()}
         wall = time.monotonic() - t0
         per_kind: dict[str, list[float]] = collections.defaultdict(list)
         wakes: dict[str, list[float]] = collections.defaultdict(list)
         system: dict[str, list[float]] = collections.defaultdict(list)
         for pid, (kind, _) in procs.items():
-            (b, wb, sb), (a, wa, sa) = before[pid], after[pid]
+            b, a = before[pid], after[pid]
             if b is not None and a is not None:
-                per_kind[kind].append(100.0 * (a - b) / wall)
-            if sb is not None and sa is not None:
-                system[kind].append(100.0 * (sa - sb) / wall)
-            if wb is not None and wa is not None:
-                wakes[kind].append((wa - wb) / wall)
+                per_kind[kind].append(100.0 * (a[0] - b[0]) / wall)
+                system[kind].append(100.0 * (a[1] - b[1]) / wall)
+                wakes[kind].append((a[2] - b[2]) / wall)
         record = {
             "setup": {"vehicles": args.vehicles, "sim": args.sim, "speed": args.speed,
                       "window_s": round(wall, 2), "extra": args.extra},
             "load_start": [round(x, 2) for x in load_start],
         }  # fmt: skip
         for kind, pcts in sorted(per_kind.items()):
-            w, sy = wakes.get(kind, []), system.get(kind, [])
             record[kind] = {"n": len(pcts), "mean_pct_core": round(sum(pcts) / len(pcts), 2),
                             "each": [round(x, 2) for x in pcts],
-                            "of_which_system": round(sum(sy) / len(sy), 2) if sy else None,
-                            "wakeups_per_s": round(sum(w) / len(w), 1) if w else None}  # fmt: skip
-        if "bridge" in per_kind:
-            b = record["bridge"]["mean_pct_core"]  # type: ignore[index]
-            record["bridge_over_empty_loop"] = round(b / record["empty_loop"]["mean_pct_core"], 2)  # type: ignore[index]
-        if "bridge" in per_kind and "px4" in per_kind:
-            b = record["bridge"]["mean_pct_core"]  # type: ignore[index]
-            record["bridge_over_px4"] = round(b / record["px4"]["mean_pct_core"], 3)  # type: ignore[index]
+                            "of_which_system": round(sum(system[kind]) / len(pcts), 2),
+                            "wakeups_per_s": round(sum(wakes[kind]) / len(pcts), 1)}  # fmt: skip
+        mean = {kind: sum(p) / len(p) for kind, p in per_kind.items()}
+        if "bridge" in mean and "empty_loop" in mean:
+            record["bridge_over_empty_loop"] = round(mean["bridge"] / mean["empty_loop"], 2)
+        if "bridge" in mean and "px4" in mean:
+            record["bridge_over_px4"] = round(mean["bridge"] / mean["px4"], 3)
         if spy is not None:
             spy.wait(args.window + 30)
             if args.profile is not None and args.profile.exists():
