@@ -100,6 +100,15 @@ class RangeSimulator:
     in each 1 / ``range_rate_hz`` of its boot clock), the slant range to the true target
     with eq. 4's noise, as DISTANCE_SENSOR to that vehicle's bridge (``--range-source``).
 
+    The noise of slot k of vehicle ``sysid`` is the draw of
+    ``default_rng([seed, _NOISE_STREAM, sysid, boot, k])`` (``boot`` counts the vehicle's
+    reboots), as the mock's sensor draws its k-th measurement from a stream of its own:
+    the flight's noise does not depend on the order in which the harness hears the
+    vehicles, nor on which slots were lost. With one shared stream, drawn in arrival
+    order, every flight of one seed had different noise, and one real ArduCopter flight
+    in 26 ended with its estimate 2.4 and 2.95 standard errors off on two vehicles over
+    its last 20 s (NEES 14.8 against the end-to-end test's 13.8).
+
     The truth moves on the first vehicle's boot clock (the flight's time line)."""
 
     def __init__(
@@ -114,8 +123,9 @@ class RangeSimulator:
         self.est, self.frame, self.cfg = est, frame, cfg
         self.dest = destinations
         self.target_at = target_at
-        self._rng = np.random.default_rng([int(seed), _NOISE_STREAM])
+        self._seed = int(seed)
         self._slot: dict[int, int] = {}
+        self._boots: dict[int, int] = {}
         self._codec = MavlinkCodec(1, 158)  # the sensor: MAV_COMP_ID_PERIPHERAL
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         #: per vehicle: positions heard, ranges sent (the summary's ``range_simulator``)
@@ -139,11 +149,13 @@ class RangeSimulator:
         last = self._slot.get(sysid)
         if last is not None and last - rate < slot <= last:
             return
+        if last is not None and slot <= last:
+            self._boots[sysid] = self._boots.get(sysid, 0) + 1
         self._slot[sysid] = slot
         ned = self.frame.to_ned_m(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1000.0)
         s = float(slant_range_m(np.asarray(ned)[None, :], self.target_at(t))[0])
-        z = s + math.sqrt(float(range_variance_m2(np.asarray(s), self.cfg))) * float(
-            self._rng.standard_normal()
+        z = s + math.sqrt(float(range_variance_m2(np.asarray(s), self.cfg))) * self.noise(
+            sysid, slot
         )
         data = self._codec.encode(encode_range(self._codec.mav, msg.time_boot_ms, z))
         try:
@@ -151,6 +163,11 @@ class RangeSimulator:
             self.sent_to[sysid] = self.sent_to.get(sysid, 0) + 1
         except OSError:
             pass
+
+    def noise(self, sysid: int, slot: int) -> float:
+        """The standard normal of vehicle ``sysid``'s range in ``slot`` (this boot)."""
+        key = [self._seed, _NOISE_STREAM, int(sysid), self._boots.get(sysid, 0), int(slot)]
+        return float(np.random.default_rng(key).standard_normal())
 
     def summary(self) -> dict[str, dict[str, int]]:
         """Per system id: the positions it heard of the vehicle, the ranges it sent."""

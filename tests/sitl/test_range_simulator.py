@@ -86,3 +86,65 @@ def test_positions_at_the_range_rate_with_jitter_each_give_a_range() -> None:
         finally:
             sim.close()
     assert sim.summary() == {"2": {"positions": 13, "ranges": 11}}
+
+
+def _ranges_by_vehicle(feed: list[tuple[int, int]], seed: int) -> dict[int, list[float]]:
+    """Feed (sysid, boot_ms) positions, 10 m south of the target, to a simulator with
+    one bridge socket per vehicle; the ranges each bridge got, in order."""
+    socks = {i: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for i in (2, 3)}
+    try:
+        for s in socks.values():
+            s.bind(("127.0.0.1", 0))
+            s.settimeout(2.0)
+        sim = RangeSimulator(
+            FlyEstimate(range_rate_hz=10.0), FRAME, MissionConfig(radius_m=30.0),
+            {i: s.getsockname() for i, s in socks.items()}, seed=seed,
+            target_at=lambda t: TARGET,
+        )  # fmt: skip
+        try:
+            codecs = {i: MavlinkCodec(i, 1) for i in socks}
+            for sysid, boot_ms in feed:
+                sim.on_message(_position(codecs[sysid], boot_ms, 30.0))
+            sent = sim.summary()
+        finally:
+            sim.close()
+        rx = MavlinkCodec(255, 190)
+        out: dict[int, list[float]] = {}
+        for i, s in socks.items():
+            got = [decode_range(m) for _ in range(sent[str(i)]["ranges"])
+                   for m in rx.parse_buffer(s.recv(512))]  # fmt: skip
+            out[i] = [r.range_m for r in got if r is not None]
+        return out
+    finally:
+        for s in socks.values():
+            s.close()
+
+
+def test_a_vehicles_noise_depends_on_its_slot_not_on_the_order_heard() -> None:
+    # The harness hears the vehicles in whatever order their links deliver, and loses a
+    # position now and then. Each vehicle's noise is keyed by its own slot (as the mock
+    # draws its k-th range from a stream of its own), so the same seed gives each
+    # vehicle the same ranges whatever the interleaving: a flight's noise is its seed's.
+    slots = range(20)
+    interleaved = [(i, 1000 + 100 * k) for k in slots for i in (2, 3)]
+    three_first = [(3, 1000 + 100 * k) for k in slots if k % 3] + [
+        (2, 1000 + 100 * k) for k in slots
+    ]
+    a = _ranges_by_vehicle(interleaved, seed=5)
+    b = _ranges_by_vehicle(three_first, seed=5)
+    assert len(a[2]) == 20 and a[2] == b[2]
+    # Vehicle 3's surviving slots carry the noise they had when none was lost.
+    assert b[3] == [z for k, z in zip(slots, a[3], strict=True) if k % 3]
+    # The two vehicles' noise differs, and so does another seed's.
+    assert a[2] != a[3]
+    assert _ranges_by_vehicle(interleaved, seed=6)[2] != a[2]
+
+
+def test_after_a_reboot_a_slot_gets_new_noise() -> None:
+    before = [(2, 1000 + 100 * k) for k in range(20)]  # 1.0 .. 2.9 s
+    again = before + before[:10]  # rebooted: its clock at 1.0 s again
+    got = _ranges_by_vehicle(again, seed=5)[2]
+    assert len(got) == 30
+    assert got[:20] == _ranges_by_vehicle(before, seed=5)[2]
+    # Same slots, same positions, a new boot: not the same draws.
+    assert sum(x == y for x, y in zip(got[:10], got[20:], strict=True)) <= 1
