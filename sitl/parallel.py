@@ -6,10 +6,9 @@ result as it completes; ``merge`` puts a batch's chunks back together in seed or
 
 Results equal the serial run's bit for bit because every run depends on its seed alone
 (``sitl.batch``: start positions, wander and white noise come from per-seed streams,
-and the vectorised arithmetic is row by row). One exception: with ``--estimate`` the
-tracker's hypothesis bank becomes a single EKF only once every run of its batch has
-decided (``sitl.tracking.Tracker``), so a run's estimate depends on its batch-mates;
-such batches are never split (one task per (method, N)), and the serial records stand.
+and the vectorised arithmetic is row by row). That holds with ``--estimate`` too: each
+run's target filter decides, collapses and re-seeds on its own
+(``bridge.estimation.team_filter``), so those batches split like the others.
 
 Executors:
 
@@ -32,6 +31,7 @@ import numpy as np
 from bridge.errors import ConfigError
 from bridge.guidance.config import MissionConfig
 from sitl.batch import BatchResult, Drift, TrackingSpec, simulate
+from sitl.tracking import merge_results
 
 
 @dataclass(frozen=True)
@@ -97,11 +97,11 @@ def merge(parts: Sequence[BatchResult]) -> BatchResult:
     """One batch from its chunks, given in seed order."""
     if len(parts) == 1:
         return parts[0]
-    if any(p.tracking is not None for p in parts):
-        raise ValueError("batches with a tracker are never split (see the module docstring)")
     first = parts[0]
+    tracked = [p.tracking for p in parts if p.tracking is not None]
     return replace(
         first,
+        tracking=merge_results(tracked) if tracked else None,
         seeds=tuple(s for p in parts for s in p.seeds),
         metrics=tuple(m for p in parts for m in p.metrics),
         smoothness=tuple(sm for p in parts for sm in p.smoothness),

@@ -103,8 +103,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="RUNS",
-        help="seeds per task (default: every batch split once per worker; "
-        "--estimate batches are never split)",
+        help="seeds per task (default: every batch split once per worker)",
     )
     tracking.add_arguments(p)
 
@@ -256,8 +255,7 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         execute, slots, client = _executor(args, bar, bars)
         try:
             chunks = slots if args.chunk is None else math.ceil(len(seeds) / args.chunk)
-            # A tracker's batch-mates shape each run's estimate (sitl.parallel): never split.
-            tasks = parallel.plan(methods, counts, seeds, chunks, split=spec is None)
+            tasks = parallel.plan(methods, counts, seeds, chunks)
             per_batch = {b: [t for t in tasks if t.batch == b] for b in range(len(batches))}
             if bar is not None:
                 for b, (method, n) in enumerate(batches):

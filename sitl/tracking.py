@@ -125,6 +125,24 @@ class TrackingResult:
     t_decided_s: float | None
 
 
+def merge_results(parts: Sequence[TrackingResult]) -> TrackingResult:
+    """One batch's tracking from its chunks, in seed order (``sitl.parallel.merge``).
+    Every run is its own (``bridge.estimation.team_filter``), so this is the whole
+    batch's result: runs concatenated, and the bank decided for every run when it had
+    for every chunk's (the latest of their times; None while any was undecided)."""
+    decided = [p.t_decided_s for p in parts]
+    last = None if any(t is None for t in decided) else max(t for t in decided if t is not None)
+    return TrackingResult(
+        records=[r for p in parts for r in p.records],
+        t_s=parts[0].t_s,
+        error_m=np.concatenate([p.error_m for p in parts]),
+        pcrlb_m=np.concatenate([p.pcrlb_m for p in parts]),
+        nees=np.concatenate([p.nees for p in parts]),
+        met=np.concatenate([p.met for p in parts]),
+        t_decided_s=last,
+    )
+
+
 _met = np.vectorize(
     lambda e, r, s, c: mission_met(float(e), float(r), float(s), collided=bool(c)),
     otypes=[bool],

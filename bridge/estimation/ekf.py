@@ -87,7 +87,9 @@ class _Linear:
 
     def propagate(self, mean: Array, dt_s: float) -> tuple[Array, Array, Array]:
         f, q = self.transition(dt_s)
-        return np.asarray(mean @ f.T), f, q
+        # einsum, not a matrix product: BLAS rounds a (R, S) @ (S, S) product differently
+        # for different R, and a run must not depend on its batch-mates (team_filter).
+        return np.asarray(np.einsum("ij,...j->...i", f, mean)), f, q
 
 
 @dataclass(frozen=True)

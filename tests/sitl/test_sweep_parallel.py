@@ -76,13 +76,24 @@ def test_the_summary_table_is_the_serial_one(scheduler: str) -> None:
     assert run_sweep(*SMALL, "--dynamics", "px4-sih", "--scheduler", scheduler) == serial
 
 
-def test_estimate_batches_give_the_serial_records(scheduler: str) -> None:
-    argv = ["--vehicles", "2,3", "--seeds", "0:3", "--duration", "30", "--estimate"]
-    argv += ["--dynamics", "px4-sih", "--json"]
-    serial = run_sweep(*argv)
+@pytest.mark.parametrize(
+    "case",
+    [["--dynamics", "px4-sih"], ["--target-velocity", "1,0.5", "--target-turn-rate", "3"]],
+    ids=["fixed-px4-sih", "turning"],
+)
+def test_estimate_batches_split_and_give_the_serial_records(
+    case: list[str], scheduler: str
+) -> None:
+    # Each run's target filter is its own (bridge.estimation.team_filter), so a batch
+    # split a seed a task gives the serial records and table, bit for bit.
+    argv = ["--vehicles", "2,3", "--seeds", "0:3", "--duration", "30", "--estimate", *case]
+    serial = run_sweep(*argv, "--json")
     assert '"target_error_m"' in serial
-    assert run_sweep(*argv, "--workers", "2", "--chunk", "1") == serial
-    assert run_sweep(*argv, "--scheduler", scheduler) == serial
+    assert run_sweep(*argv, "--json", "--workers", "2", "--chunk", "1") == serial
+    assert run_sweep(*argv, "--json", "--scheduler", scheduler) == serial
+    table = run_sweep(*argv)
+    assert "pcrlb" in table.lower()
+    assert run_sweep(*argv, "--workers", "2", "--chunk", "1") == table
 
 
 def _free_port() -> int:
