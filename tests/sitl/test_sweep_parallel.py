@@ -34,8 +34,11 @@ def run_sweep(*argv: str) -> str:
 @pytest.fixture(scope="module")
 def scheduler() -> Iterator[str]:
     distributed = pytest.importorskip("dask.distributed")
+    # The scheduler's HTTP server binds its dashboard address even with the dashboard
+    # off (None means the default, port 8787): two suites at once met there. Port 0
+    # lets the OS choose.
     with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0"
     ) as cluster:
         yield cluster.scheduler_address
 
