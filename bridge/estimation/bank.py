@@ -17,8 +17,19 @@ w_k <- w_k N(z; E[h_k], S_k), kept as normalised logarithms. The estimate is the
 mixture's moment match (mean sum w_k m_k, covariance sum w_k (P_k + d_k d_k^T)).
 
 The measurements decide: once the weight of every component further than 3 of the
-leading component's standard deviations from it is below ``DECIDED_WEIGHT``, the bank is
-one mode and ``collapse`` replaces it by its moment match, a single EKF.
+leading component's standard deviations from it is below ``DECIDED_WEIGHT``, and the
+moment match is narrower than ``DECIDED_SD_M`` along every axis, the bank is one mode
+and ``collapse`` replaces it by its moment match, a single EKF.
+
+Why the width: one mode is not yet one linearisation. Seen in a batch of 4400
+three-vehicle runs (30 m prior, b2 = 30 m, 10 m altitude; each run collapsing on its
+own, as a bridge's filter does): a run whose truth was 46 m from the prior mean had one
+mode after 0.3 s; the single EKF that replaced it grew sure of a point 17 m off (NEES
+124 at 2 s, 1800 at 14 s) and ended 0.48 m off with NEES 193. Over
+the batch, final NEES exceeded chi-square(2)'s 99.9 % point (13.8) in 0.59 % of the runs.
+Kept as a mixture until it is 3 m wide (1, 3 and 10 m were tried on 1000 of the seeds:
+2, 2 and 4 runs above 13.8), 0.18 % of the 4400 did, and 1.18 % and 5.16 % exceeded its
+99 % and 95 % points (1 % and 5 % for a consistent filter).
 """
 
 from __future__ import annotations
@@ -44,6 +55,7 @@ Array = NDArray[np.float64]
 
 DECIDED_WEIGHT = 1e-6
 DECIDED_MAHALANOBIS2 = 9.0
+DECIDED_SD_M = 3.0
 
 
 def hex_offsets(rings: int) -> Array:
@@ -126,14 +138,16 @@ def moment_match(bank: Bank) -> TargetEstimate:
 
 
 def decided(bank: Bank) -> NDArray[np.bool_]:
-    """(...) True where the weight outside 3 sigma of the leading component is negligible."""
+    """(...) True where the weight outside 3 sigma of the leading component is negligible
+    and the mixture is narrower than ``DECIDED_SD_M`` (module docstring)."""
     top = np.argmax(bank.log_w, axis=-1)[..., None]
     m_top = np.take_along_axis(bank.comp.mean[..., :2], top[..., None], axis=-2)
     p_top = np.take_along_axis(bank.comp.cov_ne_m2, top[..., None, None], axis=-3)
     d = bank.comp.mean[..., :2] - m_top
     m2 = np.einsum("...ki,...ki->...k", d, np.linalg.solve(p_top, d[..., None])[..., 0])
     far = np.where(m2 > DECIDED_MAHALANOBIS2, bank.weights, 0.0).sum(axis=-1)
-    return np.asarray(far < DECIDED_WEIGHT)
+    widest_m2 = np.linalg.eigvalsh(moment_match(bank).cov_ne_m2)[..., -1]
+    return np.asarray((far < DECIDED_WEIGHT) & (widest_m2 < DECIDED_SD_M**2))
 
 
 def collapse(bank: Bank) -> TargetEstimate:

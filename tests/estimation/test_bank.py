@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from bridge.estimation import RangeSet, StaticTarget, from_prior
+from bridge.estimation import RangeSet, StaticTarget, TargetEstimate, from_prior
 from bridge.estimation.bank import (
+    DECIDED_SD_M,
     bank_from_prior,
     bank_predict,
     bank_update,
@@ -72,3 +73,14 @@ def test_reseed_restarts_only_the_lost_runs() -> None:
     np.testing.assert_allclose(moment_match(bank).mean[1], [30.0, -4.0], atol=1e-9)
     assert moment_match(bank).cov[1, 0, 0] > 800.0
     np.testing.assert_array_equal(decided(bank), [True, False])
+
+
+def test_one_mode_is_decided_only_once_it_is_narrow() -> None:
+    # One mode 5 m wide is one hypothesis but not yet one linearisation: it stays a
+    # bank until it is narrower than DECIDED_SD_M (the module docstring says why).
+    model = StaticTarget()
+    wide = from_prior(np.array([[1.0, 2.0], [1.0, 2.0]]), 1.0, 0.0, model)
+    cov = np.stack([np.diag([25.0, 1.0]), np.diag([1.0, 0.99 * DECIDED_SD_M**2])])
+    est = TargetEstimate(t_s=0.0, mean=wide.mean, cov=cov)
+    bank = reseed(est, np.array([False, False]), 30.0, model)  # K copies of each
+    np.testing.assert_array_equal(decided(bank), [False, True])

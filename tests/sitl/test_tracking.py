@@ -124,18 +124,20 @@ def test_report_section_replaces_only_its_own_block(tmp_path: Path) -> None:
     assert text.startswith("# Results\n\ntable\n") and "second" in text and "first" not in text
 
 
-def test_a_lost_track_is_reseeded_and_recovers() -> None:
+def test_the_start_that_lost_its_track_keeps_it_now() -> None:
     # Seed 5, N = 3, 3 m/s, a constant-velocity filter with little process noise, flown
-    # by the unit law (the filter is under test, and this is the start where that law
-    # lost the track; none of seeds 0 to 59 does under the shaped law): after its bank
-    # collapses, two vehicles on the circle and one far away let the estimate slide
-    # onto a moving mirror point and the team chased it (171 m off at worst). The
-    # ranges' innovations flag the loss; a fresh bank around the estimate recovers.
+    # by the unit law: the bank used to collapse as soon as it had one mode, while still
+    # metres wide; two vehicles on the circle and one far away then let the single EKF
+    # slide onto a moving mirror point, the team chased it (171 m off at worst), and only
+    # a re-seed found the target again. Kept a bank until it is narrower than
+    # DECIDED_SD_M, the run never strays further than its prior put it. (Re-seeding a lost
+    # track: tests/estimation/test_team_filter.py.)
     spec = EstimateSpec(
         motion=TargetMotion((3.0, 0.0), 0.0, True), motion_model="cv", accel_psd_m2_s3=1e-4
     )
     res = simulate("nf", 3, [5], unit_law(CFG), 120.0, 0.05, tracking=spec)
     r = res.records()[0]
-    assert r["reseeds"] >= 1
-    assert res.tracking is not None and res.tracking.error_m[0].max() > 20.0
+    assert res.tracking is not None
+    err = res.tracking.error_m[0]
+    assert r["reseeds"] == 0 and err.max() <= err[0] + 1e-9 and err[0] > 10.0
     assert r["target_error_m"] < 0.5 and r["success"] is True
