@@ -80,8 +80,8 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     # About the truth: the bridges flew on their estimate from the harness's simulated
     # ranges (sitl.fly_estimate.RangeSimulator, fed the firmware's positions), given a
     # prior 30 m wide. NEES < 13.8: chi-square(2) at 99.9 %. The noise is the seed's
-    # (each vehicle's slot has its own draw), so this flight repeats: NEES 0.3 to 3.1
-    # in 12 flights (docs/sitl.md, "Estimate flights on real firmware, repeated").
+    # (each vehicle's slot has its own draw), so this flight repeats: NEES 0.16 to 4.3
+    # in 22 flights (docs/sitl.md, "Estimate flights on real firmware, repeated").
     assert summary["target_error_m"] < 1.0 and summary["nees"] < 13.8, why
     assert 0.3 * SPEED[sim] < summary["achieved_speed"] <= 1.05 * SPEED[sim], why
     # Every process was stopped: nothing mentions the run's folder any more.
