@@ -1,7 +1,7 @@
 """Benchmark: `nf-sitl sweep --workers K` against the serial sweep.
 
     .venv/bin/python benchmarks/bench_sweep_parallel.py [--runs 100] [--big-runs 1000]
-        [--sweeps 10] [--n 8] [--duration 600]
+        [--sweeps 10] [--n 8] [--duration 600] [--estimate]
 
 Issue targets: 2 workers give at least 1.8x the throughput of 1 (both on the process
 pool: the same ``--runs``-run sweep, and ``--runs`` runs per worker); and a
@@ -19,6 +19,7 @@ import time
 
 from bridge.guidance import MissionConfig
 from sitl import parallel
+from sitl.tracking import EstimateSpec
 
 
 def sweep_s(executor: parallel.Executor, seeds: range, n: int, chunks: int, p: object) -> float:
@@ -37,12 +38,20 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=8)
     ap.add_argument("--duration", type=float, default=600.0)
     ap.add_argument("--dt", type=float, default=0.05)
+    ap.add_argument(
+        "--estimate",
+        action="store_true",
+        help="fly on the target estimate from ranges (nf-sitl sweep --estimate's defaults); "
+        "such batches split since each run's filter is its own",
+    )
     args = ap.parse_args()
-    params = parallel.SweepParams(MissionConfig(), args.duration, args.dt)
+    tracking = EstimateSpec() if args.estimate else None
+    params = parallel.SweepParams(MissionConfig(), args.duration, args.dt, tracking=tracking)
     steps = round(args.duration / args.dt)
     print(
         f"setup: N={args.n} x {args.duration:g} s at dt={args.dt:g} ({steps} steps), nf, "
-        f"integrator; {platform.machine()}, {os.cpu_count()} cores, "
+        f"integrator{', --estimate' if args.estimate else ''}; "
+        f"{platform.machine()}, {os.cpu_count()} cores, "
         f"load avg (1/5/15 min) at start {' / '.join(f'{x:.2f}' for x in os.getloadavg())}"
     )
 
