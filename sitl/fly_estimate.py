@@ -106,8 +106,8 @@ class RangeSimulator:
     the flight's noise does not depend on the order in which the harness hears the
     vehicles, nor on which slots were lost. With one shared stream, drawn in arrival
     order, every flight of one seed had different noise, and one real ArduCopter flight
-    in 26 ended with its estimate 2.4 and 2.95 standard errors off on two vehicles over
-    its last 20 s (NEES 14.8 against the end-to-end test's 13.8).
+    in 26 drew a tail (two vehicles' residuals 2.4 and 2.95 standard errors off over its
+    last 20 s) and ended with NEES 14.8 against the end-to-end test's 13.8.
 
     The truth moves on the first vehicle's boot clock (the flight's time line)."""
 

@@ -97,7 +97,8 @@ class TargetFilter:
             self.est = moment_match(self.bank)
         self.t_decided_s: float | None = None if self.bank is not None else float(t0_s)
         runs = mean.shape[:-1]
-        # Runs of an open bank that are one EKF already (K copies of it).
+        # While the bank is open: the runs already single EKFs (in self.est; their bank
+        # rows are updated and ignored).
         self.single = np.zeros(runs, dtype=bool)
         self.alarm = np.zeros(runs, dtype=int)
         self.reseeds = np.zeros(runs, dtype=int)
