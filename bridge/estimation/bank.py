@@ -19,7 +19,7 @@ mixture's moment match (mean sum w_k m_k, covariance sum w_k (P_k + d_k d_k^T)).
 The measurements decide: once the weight of every component further than 3 of the
 leading component's standard deviations from it is below ``DECIDED_WEIGHT``, and the
 moment match is narrower than ``DECIDED_SD_M`` along every axis, the bank is one mode
-and ``collapse`` replaces it by its moment match, a single EKF.
+and its moment match, a single EKF, replaces it (``bridge.estimation.team_filter``).
 
 Why the width: one mode is not yet one linearisation. Seen in a batch of 4400
 three-vehicle runs (30 m prior, b2 = 30 m, 10 m altitude; each run collapsing on its
@@ -137,22 +137,19 @@ def moment_match(bank: Bank) -> TargetEstimate:
     return TargetEstimate(t_s=bank.t_s, mean=mean, cov=0.5 * (cov + np.swapaxes(cov, -1, -2)))
 
 
-def decided(bank: Bank) -> NDArray[np.bool_]:
+def decided(bank: Bank, mixed: TargetEstimate | None = None) -> NDArray[np.bool_]:
     """(...) True where the weight outside 3 sigma of the leading component is negligible
-    and the mixture is narrower than ``DECIDED_SD_M`` (module docstring)."""
+    and the mixture is narrower than ``DECIDED_SD_M`` (module docstring). ``mixed``: the
+    bank's moment match, if the caller has it already."""
     top = np.argmax(bank.log_w, axis=-1)[..., None]
     m_top = np.take_along_axis(bank.comp.mean[..., :2], top[..., None], axis=-2)
     p_top = np.take_along_axis(bank.comp.cov_ne_m2, top[..., None, None], axis=-3)
     d = bank.comp.mean[..., :2] - m_top
     m2 = np.einsum("...ki,...ki->...k", d, np.linalg.solve(p_top, d[..., None])[..., 0])
     far = np.where(m2 > DECIDED_MAHALANOBIS2, bank.weights, 0.0).sum(axis=-1)
-    widest_m2 = np.linalg.eigvalsh(moment_match(bank).cov_ne_m2)[..., -1]
+    mixed = moment_match(bank) if mixed is None else mixed
+    widest_m2 = np.linalg.eigvalsh(mixed.cov_ne_m2)[..., -1]
     return np.asarray((far < DECIDED_WEIGHT) & (widest_m2 < DECIDED_SD_M**2))
-
-
-def collapse(bank: Bank) -> TargetEstimate:
-    """The single EKF that replaces a decided bank."""
-    return moment_match(bank)
 
 
 def reseed(

@@ -118,8 +118,8 @@ class TargetFilter:
             lost = self._watch(nis, m, single)
         if self.bank is not None:
             bank = bank_update(bank_predict(self.bank, t_s, self.spec.model), z, self.cfg)
-            newly = ~single & decided(bank)
             mixed = moment_match(bank)  # for a run that decides now, its collapse
+            newly = ~single & decided(bank, mixed)
             est = _where(single, est, mixed) if np.any(single) else mixed
             single = single | newly
             if np.all(single) and not np.any(lost):
