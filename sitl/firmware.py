@@ -211,6 +211,67 @@ def plan_px4(
     return tuple(out)
 
 
+# PX4 v1.16 SIH, run with its threads at the ordinary time-sharing policy (any user
+# without real-time rights, or root in a control group without a real-time budget),
+# sometimes stops every timer-driven module at the moment it arms: the simulated baro,
+# magnetometer, GPS and battery go silent for good, the estimator loses its position and
+# the commander falls back to ALTCTL, then STABILIZED (docs/sitl.md, "PX4 SIH without
+# real-time priority"). These are the words it then prints, each heard only after arming.
+PX4_ARMED = "Armed by external command"
+PX4_SENSORS_LOST = ("No valid data from Baro", "No valid data from Compass")
+PX4_FAULT = "PX4 firmware fault"
+
+
+def px4_sensors_lost(output: str) -> str | None:
+    """The first line of PX4's console ``output`` that says its simulated sensors went
+    silent after it armed (the fault above), or None."""
+    armed = output.find(PX4_ARMED)
+    if armed < 0:
+        return None
+    for line in output[armed:].splitlines():
+        if any(words in line for words in PX4_SENSORS_LOST):
+            return line.strip()
+    return None
+
+
+def px4_fault(name: str, output: str) -> str | None:
+    """``PX4_FAULT``, naming process ``name`` and the line it said, if its console
+    ``output`` shows the fault above; else None."""
+    said = px4_sensors_lost(output)
+    if said is None:
+        return None
+    return f"{PX4_FAULT}: {name} lost its simulated sensors after arming ({said!r})"
+
+
+def px4_faults(run_dir: Path, vehicles: Sequence[FirmwareVehicle]) -> list[str]:
+    """``px4_fault`` of each PX4 vehicle's console log, ``run_dir/<name>.log`` (as the
+    harness's supervisor writes them), for those that show it."""
+    out = []
+    for v in vehicles:
+        log = run_dir / f"{v.spec.name}.log"
+        if v.spec.name.startswith("px4-") and log.exists():
+            fault = px4_fault(v.spec.name, log.read_text(errors="replace"))
+            if fault is not None:
+                out.append(fault)
+    return out
+
+
+def realtime_threads(pid: int) -> tuple[int, int]:
+    """(threads with a real-time policy, all threads) of process ``pid`` now; (0, 0) if
+    it is gone. PX4 asks SCHED_FIFO for its work queues and falls back silently."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return (0, 0)
+    rt = 0
+    for tid in tids:
+        try:
+            rt += os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR)
+        except OSError:
+            continue
+    return (rt, len(tids))
+
+
 # -- ArduPilot -----------------------------------------------------------------------------
 
 

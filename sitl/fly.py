@@ -44,7 +44,14 @@ from bridge.mavlink.link import parse_url
 from bridge.mavlink.signing import parse_summary_line
 from bridge.teamview import FlightTracker, Status
 from mock_autopilot.dynamics import PRESETS
-from sitl.firmware import FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
+from sitl.firmware import (
+    FirmwareVehicle,
+    locate,
+    plan_ardupilot,
+    plan_px4,
+    prepare_px4,
+    px4_faults,
+)
 from sitl.fly_estimate import RangeSimulator, Tee, estimate_from_args, with_estimate
 from sitl.fly_impair import (
     LinkImpairment,
@@ -457,6 +464,8 @@ def print_summary(summary: dict[str, Any], out: TextIO) -> None:
     if "failsafes" in summary:
         lines.insert(-2, f"  failsafes {len(summary['failsafes'])}   bridge safety events "
                      f"{len(summary['bridge_safety_events'])}")  # fmt: skip
+    for fault in summary.get("firmware_faults", []):
+        lines.insert(-2, f"  {fault} (docs/sitl.md)")
     for network, c in summary.get("link_impairment", {}).items():
         if isinstance(c, dict):
             ways = "   ".join(
@@ -660,6 +669,8 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         extra["link_impairment"] = proxies.summary(imp)
     if rangesim is not None:
         extra["range_simulator"] = rangesim.summary()
+    if firmware:
+        extra["firmware_faults"] = px4_faults(run_dir, firmware)
     summary = summarize_flight(
         scenario, outcome, log_path, log_path.with_suffix(".png"), plan_scaled=scaled,
         extra=extra,

@@ -15,7 +15,7 @@ from fly_helpers import fly_and_kill, nf_log_analyze, nf_sitl, no_process_mentio
 
 from bridge.flightlog.reader import read_log
 from bridge.mavlink.autopilots import AUTOPILOTS
-from sitl.firmware import ENV_VARS
+from sitl.firmware import ENV_VARS, PX4_FAULT
 
 # Three vehicles, homes 10 m apart eastwards from the default home; the target 40 m
 # north of the middle one, found from ranges (--estimate). Small, so that a flight is
@@ -45,6 +45,8 @@ END_ACTION = {"px4": "rtl", "ardupilot": "hold"}
 @pytest.mark.slow
 @pytest.mark.xdist_group("realsitl")  # one real flight at a time (test_bridge_realsitl.py)
 @pytest.mark.timeout(300)  # above nf_sitl's own 240 s, so that its failure is what reports
+# Once more if, and only if, the failure shows PX4's own fault (sitl.firmware.px4_fault).
+@pytest.mark.flaky(reruns=1, only_rerun=[PX4_FAULT])
 @pytest.mark.parametrize("sim", ["px4", "ardupilot"])
 def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     if not os.environ.get(ENV_VARS[sim]):
@@ -63,7 +65,7 @@ def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     keys = ("reason", "achieved_speed", "kept_up", "guidance_start_s", "sim_time_s",
             "wall_time_s", "eta_d", "radial_error", "spacing_error_deg", "t_conv_s",
             "target_error_m", "nees", "pcrlb_m", "estimate_spread_m",
-            "range_simulator")  # fmt: skip
+            "range_simulator", "firmware_faults")  # fmt: skip
     log = read_log(out)
     events = [m.data["message"] for m in log.messages if m.topic == "/events"]
     # ... and what each bridge's tracking took in and dropped.
