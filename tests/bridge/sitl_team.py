@@ -4,6 +4,11 @@ The firmware is planned with the harness's own code (``sitl.firmware``, ``sitl.p
 free instance numbers and ports, so two test runs never collide) and watched from its
 GCS side: PX4's GCS link (UDP, to a port of ours) or ArduPilot's SERIAL1 (TCP). Every
 process is stopped by :meth:`SitlTeam.close` (terminate, wait, kill).
+
+A PX4 instance that lost its simulated sensors after arming (``sitl.firmware``: a fault
+of PX4 v1.16 SIH when its threads run without real-time priority) is named first in
+:meth:`SitlTeam.describe`, under ``PX4_FAULT``: the words by which the tests that
+fly PX4 are run once more (``RERUN_ON_FIRMWARE_FAULT``), and only then.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import socket
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,11 +30,23 @@ from bridge_fleet import BIN, HOME, GcsListener, Mission, Sample, default_missio
 from bridge.mavlink.autopilots import AUTOPILOTS
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.link import parse_url
-from sitl.firmware import ENV_VARS, FirmwareVehicle, locate, plan_ardupilot, plan_px4, prepare_px4
+from sitl.firmware import (
+    ENV_VARS,
+    PX4_FAULT,
+    FirmwareVehicle,
+    locate,
+    plan_ardupilot,
+    plan_px4,
+    prepare_px4,
+    px4_fault,
+    realtime_threads,
+)
 from sitl.plan import watchdog_args
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 
 MAV_CMD_REQUEST_MESSAGE = 512
+# For a test that flies PX4: one more run if, and only if, its failure names that fault.
+RERUN_ON_FIRMWARE_FAULT = pytest.mark.flaky(reruns=1, only_rerun=[PX4_FAULT])
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 
 
@@ -242,9 +260,33 @@ class SitlTeam:
         path = self.tmp / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
 
+    def firmware_faults(self) -> list[str]:
+        """One line per PX4 instance whose simulated sensors went silent after arming (a
+        fault of the firmware, not of the bridge: ``sitl.firmware.px4_fault``), with how
+        many of its threads have a real-time policy."""
+        out = []
+        for v in self.vehicles if self.sim == "px4" else ():
+            fault = px4_fault(v.spec.name, self.log(v.spec.name))
+            if fault is not None:
+                p = self.procs.get(v.spec.name)
+                rt, n = realtime_threads(p.pid) if p is not None else (0, 0)
+                out.append(f"{fault}; {rt} of its {n} threads real-time")
+        return out
+
+    def wait_for(self, cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
+        """``wait_for`` with :meth:`describe` as its detail, that gives up at once when a
+        PX4 instance shows its own fault (a minute and more sooner than the timeout)."""
+
+        def watched() -> Any:
+            if self.firmware_faults():
+                raise AssertionError(f"gave up waiting for {what}\n{self.describe()}")
+            return cond()
+
+        return wait_for(watched, timeout_s, what, detail=self.describe)
+
     def describe(self, tail: int = 12) -> str:
         """Each vehicle as the watcher sees it, and the ends of its processes' logs."""
-        lines = []
+        lines = self.firmware_faults()
         for i, v in enumerate(self.vehicles):
             s = self.latest(i)
             seen = "no position" if s is None else (

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from bridge_fleet import default_mission, wait_for
-from sitl_team import SitlTeam
+from sitl_team import RERUN_ON_FIRMWARE_FAULT, SitlTeam
 
 from bridge.mavlink.autopilots import AUTOPILOTS
 
@@ -37,6 +37,7 @@ from bridge.mavlink.autopilots import AUTOPILOTS
 # The timeout covers every wait below timing out in turn, so that a failure reports the
 # wait that failed and the team's state (``detail``) rather than pytest-timeout's stack.
 pytestmark = [
+    RERUN_ON_FIRMWARE_FAULT,
     pytest.mark.realsitl,
     pytest.mark.slow,
     pytest.mark.xdist_group("realsitl"),
@@ -80,12 +81,7 @@ def test_offboard_loss_takeover_and_end_action(team: SitlTeam) -> None:
     team.start_watcher()
     for i in range(3):
         team.start_bridge(i, *(("--end-action", "land") if i == 2 else ()))
-    wait_for(
-        lambda: all(_flying(team, i) for i in range(3)),
-        150,
-        "three vehicles under control",
-        detail=team.describe,
-    )
+    team.wait_for(lambda: all(_flying(team, i) for i in range(3)), 150, "three under control")
     # Kill vehicle 0's bridge while the guidance has it flying, so that "it stops" means
     # something.
     killed_at = wait_for(
@@ -223,13 +219,12 @@ def test_frozen_bridge_on_real_firmware(sim: str, tmp_path: Path) -> None:
         team.start_watcher()
         for i in range(2):
             team.start_bridge(i)
-        flying = wait_for(
+        flying = team.wait_for(
             lambda: (
                 (s := team.latest(0)) is not None and _flying(team, 0) and s.speed_m_s > 1.0 and s
             ),
             150,
             "v0 flying under control",
-            detail=team.describe,
         )
         team.signal("bridge0", signal.SIGSTOP)
         try:
