@@ -8,7 +8,7 @@ process is stopped by :meth:`SitlTeam.close` (terminate, wait, kill).
 A PX4 instance that lost its simulated sensors after arming (``sitl.firmware``: a fault
 of PX4 v1.16 SIH when its threads run without real-time priority) is named first in
 :meth:`SitlTeam.describe`, under ``PX4_FAULT``: the words by which the tests that
-fly PX4 are run once more (``RERUN_ON_FIRMWARE_FAULT``), and only then.
+fly PX4 are run again, up to twice (``RERUN_ON_FIRMWARE_FAULT``), and only then.
 """
 
 from __future__ import annotations
@@ -45,8 +45,9 @@ from sitl.plan import watchdog_args
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 
 MAV_CMD_REQUEST_MESSAGE = 512
-# For a test that flies PX4: one more run if, and only if, its failure names that fault.
-RERUN_ON_FIRMWARE_FAULT = pytest.mark.flaky(reruns=1, only_rerun=[PX4_FAULT])
+# For a test that flies PX4: up to two more runs if, and only if, its failure names that
+# fault (docs/sitl.md, "PX4 SIH without real-time priority": how often it comes).
+RERUN_ON_FIRMWARE_FAULT = pytest.mark.flaky(reruns=2, only_rerun=[PX4_FAULT])
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 
 

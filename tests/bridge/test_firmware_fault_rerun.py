@@ -1,4 +1,4 @@
-"""The one more run that a test flying PX4 gets: for PX4's own fault, and nothing else."""
+"""The extra runs a test flying PX4 gets: for PX4's own fault, and nothing else."""
 
 from __future__ import annotations
 
@@ -19,11 +19,11 @@ def _reruns(error: str) -> bool:
     return any(re.search(p, f"AssertionError: {error}") for p in patterns)
 
 
-def test_a_failure_that_names_the_fault_is_run_again_once() -> None:
+def test_a_failure_that_names_the_fault_is_run_again() -> None:
     fault = px4_fault("px4-0", LOST)
     assert fault is not None
     why = f"timed out after 150 s waiting for v0 flying under control\n{fault}\n== vehicle 0"
-    assert _reruns(why) and RERUN_ON_FIRMWARE_FAULT.kwargs["reruns"] == 1
+    assert _reruns(why) and RERUN_ON_FIRMWARE_FAULT.kwargs["reruns"] == 2
 
 
 def test_any_other_failure_is_not() -> None:

@@ -45,8 +45,8 @@ END_ACTION = {"px4": "rtl", "ardupilot": "hold"}
 @pytest.mark.slow
 @pytest.mark.xdist_group("realsitl")  # one real flight at a time (test_bridge_realsitl.py)
 @pytest.mark.timeout(300)  # above nf_sitl's own 240 s, so that its failure is what reports
-# Once more if, and only if, the failure shows PX4's own fault (sitl.firmware.px4_fault).
-@pytest.mark.flaky(reruns=1, only_rerun=[PX4_FAULT])
+# Up to twice more if, and only if, the failure shows PX4's own fault (sitl.firmware.px4_fault).
+@pytest.mark.flaky(reruns=2, only_rerun=[PX4_FAULT])
 @pytest.mark.parametrize("sim", ["px4", "ardupilot"])
 def test_fly_on_real_firmware_end_to_end(sim: str, tmp_path: Path) -> None:
     if not os.environ.get(ENV_VARS[sim]):
