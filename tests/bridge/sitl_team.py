@@ -45,10 +45,10 @@ from sitl.plan import watchdog_args
 from sitl.ports import find_instances, find_ports, px4_offboard_ports, px4_ports
 
 MAV_CMD_REQUEST_MESSAGE = 512
+MAVLINK_MSG_ID_SYSTEM_TIME = 2
 # For a test that flies PX4: up to two more runs if, and only if, its failure names that
 # fault (docs/sitl.md, "PX4 SIH without real-time priority": how often it comes).
 RERUN_ON_FIRMWARE_FAULT = pytest.mark.flaky(reruns=2, only_rerun=[PX4_FAULT])
-MAVLINK_MSG_ID_SYSTEM_TIME = 2
 
 
 def build_or_skip(sim: str) -> Path:
