@@ -1,7 +1,7 @@
 """Bad input on the bridge's two inbound paths and in its scenario readers (hypothesis).
 
 The inbound paths are the daemon's own handlers, fed bytes as its sockets would feed them
-(``Daemon._on_link_data`` for the autopilot link, ``PeerExchange._received`` for the peer
+(``ControlPath.on_link_data`` for the autopilot link, ``PeerExchange._received`` for the peer
 port), on a daemon that already knows its vehicle, its position and one peer. Cases:
 valid frames with one to four bytes changed, cut short, spliced into each other or
 wrapped in noise, and random bytes. For every case: no exception, and if the datagram
@@ -112,21 +112,22 @@ def _daemon() -> Daemon:
     )  # fmt: skip
     d = Daemon(config_from_args(args), clock=lambda: 100.0)
     for data in LINK_FRAMES[:3]:  # it knows its vehicle, its clock and its position
-        d._on_link_data(data, AUTOPILOT)
-    d.exchange._received(PEER_FRAMES[1], PEER)  # and one peer
-    assert d.sysid == 1 and d.own_ne_m is not None and len(d.peers) == 1
+        d.path.on_link_data(data, AUTOPILOT)
+    d.path.exchange._received(PEER_FRAMES[1], PEER)  # and one peer
+    assert d.path.sysid == 1 and d.path.state.own_ne_m is not None and len(d.path.peers) == 1
     return d
 
 
 def _known(d: Daemon) -> tuple[Any, ...]:
     """Everything a frame could change in what the daemon knows and decides."""
-    gpi = None if d.gpi is None else d.gpi.to_dict()
-    peers = [(p.sysid, tuple(p.ne_m), p.time_boot_ms) for p in d.peers.members()]
-    own = None if d.own_ne_m is None else tuple(np.round(d.own_ne_m, 9))
+    path, st = d.path, d.path.state
+    gpi = None if st.gpi is None else st.gpi.to_dict()
+    peers = [(p.sysid, tuple(p.ne_m), p.time_boot_ms) for p in path.peers.members()]
+    own = None if st.own_ne_m is None else tuple(np.round(st.own_ne_m, 9))
     return (
-        d.sysid, d.hb_at_s, d.base_mode, d.custom_mode, d.mav_autopilot, d.ekf_flags, gpi,
-        own, d.rel_alt_m, d.machine.phase, d.safety.verdict, peers, len(d.events),
-        d.boot_clock.time_s(100.0),
+        path.sysid, st.hb_at_s, st.base_mode, st.custom_mode, st.mav_autopilot, st.ekf_flags,
+        gpi, own, st.rel_alt_m, d.authority.machine.phase, d.authority.safety.verdict, peers,
+        len(d.rec.events), path.boot_clock.time_s(100.0),
     )  # fmt: skip
 
 
@@ -142,7 +143,7 @@ PEER_DAEMON = _daemon()
 @given(_mutated(LINK_FRAMES))
 def test_autopilot_link_bad_frames_raise_nothing_and_change_nothing(data: bytes) -> None:
     before = _known(LINK_DAEMON)
-    LINK_DAEMON._on_link_data(data, AUTOPILOT)
+    LINK_DAEMON.path.on_link_data(data, AUTOPILOT)
     if not _holds_a_frame(data):
         assert _known(LINK_DAEMON) == before
 
@@ -151,7 +152,7 @@ def test_autopilot_link_bad_frames_raise_nothing_and_change_nothing(data: bytes)
 @given(_mutated(PEER_FRAMES))
 def test_peer_port_bad_frames_raise_nothing_and_change_nothing(data: bytes) -> None:
     before = _known(PEER_DAEMON)
-    PEER_DAEMON.exchange._received(data, PEER)
+    PEER_DAEMON.path.exchange._received(data, PEER)
     if not _holds_a_frame(data):
         assert _known(PEER_DAEMON) == before
 
@@ -160,10 +161,10 @@ def test_the_fuzzed_daemons_still_work() -> None:
     """The cases above ran on live state: a valid frame still gets through afterwards."""
     for d in (LINK_DAEMON, PEER_DAEMON):
         c = MavlinkCodec(1, 1)
-        d._on_link_data(c.encode(c.mav.extended_sys_state_encode(0, 2)), AUTOPILOT)
+        d.path.on_link_data(c.encode(c.mav.extended_sys_state_encode(0, 2)), AUTOPILOT)
         c.mav.seq = 7
-        d._on_link_data(c.encode(c.mav.heartbeat_encode(2, 12, 29, 65536 * 4, 4)), AUTOPILOT)
-        assert d.custom_mode == 65536 * 4
+        d.path.on_link_data(c.encode(c.mav.heartbeat_encode(2, 12, 29, 65536 * 4, 4)), AUTOPILOT)
+        assert d.path.state.custom_mode == 65536 * 4
 
 
 # -- scenario readers ----------------------------------------------------------------------
