@@ -5,7 +5,8 @@ One read of the autopilot link (:mod:`bridge.mavlink.link`) calls :meth:`on_link
 for each datagram, then :meth:`on_link_batch` once. The messages update the vehicle's
 state (:mod:`bridge.autopilot_state`); a new own position makes the batch end in one
 guidance step (:meth:`control`) and one SET_POSITION_TARGET_LOCAL_NED, and sends the fix
-to the peers. Whether to command, and what kind of setpoint, is the
+to the peers; the peers' reports queued since the step before are read then, not as they
+come (:mod:`bridge.peer_net`). Whether to command, and what kind of setpoint, is the
 :class:`~bridge.authority.Authority`'s to say; what to record is the
 :class:`~bridge.recorder.Recorder`'s. The start-up sequence, the failsafes' timers and the
 end action run in the daemon's tick loop (:mod:`bridge.daemon`), which calls
@@ -214,8 +215,9 @@ class ControlPath:
         )  # fmt: skip
         self._control_due = True  # once the whole batch is read (on_link_batch)
 
-    def on_peer(self, msg: Any) -> None:
-        """A peer's GLOBAL_POSITION_INT (from :class:`bridge.peer_net.PeerExchange`)."""
+    def on_peer(self, msg: Any, age_wall_s: float = 0.0) -> None:
+        """A peer's GLOBAL_POSITION_INT, received ``age_wall_s`` ago (from
+        :meth:`bridge.peer_net.PeerExchange.drain`)."""
         if self.frame is None or not has_fix(msg):
             return
         ned = self.frame.to_ned_m(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1000.0)
@@ -226,7 +228,7 @@ class ControlPath:
                 alt_m=msg.alt / 1000.0,
                 vel_ned_m_s=np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64) / 100.0,
                 time_boot_ms=int(msg.time_boot_ms),
-                heard_at_s=self.now(),
+                heard_at_s=self.now() - age_wall_s * self.time_rate(),
             )
         )
         if ev is not None:
@@ -252,7 +254,9 @@ class ControlPath:
 
     # -- compute ----------------------------------------------------------------------------
     def control(self, now: float) -> None:
-        """One guidance step per own position sample."""
+        """One guidance step per own position sample, on the peer reports queued since
+        the last."""
+        self.exchange.drain()
         self.authority.evaluate(now, self.state, self.target_ne_m, self.stall)
         if self.authority.fatal is not None:
             self.wake.set()

@@ -104,6 +104,7 @@ class Daemon:
                         MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
                     )
                 )
+            path.exchange.drain()  # before expiry: a report may be queued
             self._expire_peers(now)
             authority.evaluate(now, path.state, path.target_ne_m, path.stall)
             path.signing.step(

@@ -1,0 +1,146 @@
+"""The peer exchange over real UDP on loopback: reports wait in the socket until the
+daemon's step drains them, and each keeps the time the kernel received it."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bridge import peer_net
+from bridge.cli import build_parser, config_from_args
+from bridge.config import HostPort
+from bridge.daemon import Daemon
+from bridge.mavlink.codec import MavlinkCodec
+from bridge.peer_net import PeerExchange
+
+LAT, LON = 47.397742, 8.545594
+
+
+class Heard:
+    def __init__(self) -> None:
+        self.peers: list[tuple[int, int, float]] = []  # sysid, time_boot_ms, age_s
+
+    def __call__(self, msg: Any, age_s: float) -> None:
+        self.peers.append((msg.get_srcSystem(), int(msg.time_boot_ms), age_s))
+
+
+def _gpi(tx: PeerExchange, t_ms: int) -> None:
+    class Fix:
+        time_boot_ms, lat, lon, alt, relative_alt = (
+            t_ms,
+            int(LAT * 1e7),
+            int(LON * 1e7),
+            520_000,
+            20_000,
+        )
+        vx = vy = vz = hdg = 0
+
+    tx.send_position(Fix())
+
+
+async def _pair(heard: Heard) -> tuple[PeerExchange, PeerExchange]:
+    rx = PeerExchange(heard, HostPort("127.0.0.1", 0), ())
+    await rx.start()
+    assert rx.listen_port is not None
+    tx = PeerExchange(Heard(), None, (HostPort("127.0.0.1", rx.listen_port),))
+    await tx.start()
+    tx.set_identity(7)
+    return rx, tx
+
+
+def test_reports_wait_for_the_drain_and_keep_their_arrival_time() -> None:
+    async def main() -> None:
+        heard = Heard()
+        rx, tx = await _pair(heard)
+        try:
+            for k in range(5):
+                _gpi(tx, 1000 + 100 * k)
+            await asyncio.sleep(0.3)  # the loop runs: nothing reads the socket meanwhile
+            assert heard.peers == []
+            assert rx.drain() == 5
+            assert [(s, t) for s, t, _ in heard.peers] == [(7, 1000 + 100 * k) for k in range(5)]
+            ages = [a for _, _, a in heard.peers]
+            assert all(0.25 <= a <= 1.0 for a in ages), ages  # sent >= 0.3 s before the drain
+            assert rx.drain() == 0 and len(heard.peers) == 5  # each read once
+            _gpi(tx, 2000)
+            for _ in range(200):  # loopback delivers within a few ms
+                if rx.drain():
+                    break
+                await asyncio.sleep(0.005)
+            assert heard.peers[-1][:2] == (7, 2000) and heard.peers[-1][2] < 0.25
+        finally:
+            await rx.close()
+            await tx.close()
+
+    asyncio.run(main())
+
+
+def test_one_drain_reads_a_bounded_number_per_socket(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(peer_net, "DRAIN_MAX", 3)
+
+    async def main() -> None:
+        heard = Heard()
+        rx, tx = await _pair(heard)
+        try:
+            for k in range(5):
+                _gpi(tx, 1000 + k)
+            deadline = time.monotonic() + 5.0
+            got = 0
+            while got == 0 and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+                got = rx.drain()
+            assert got == 3  # a flood cannot hold the step
+            assert rx.drain() == 2
+            assert [t for _, t, _ in heard.peers] == [1000 + k for k in range(5)]
+        finally:
+            await rx.close()
+            await tx.close()
+
+    asyncio.run(main())
+
+
+def test_a_report_read_late_is_carried_forward_from_its_arrival() -> None:
+    """The daemon stamps a peer with when the kernel got its report, on the daemon clock:
+    the guidance carries it forward from then (PeerTable.positions_ne_m), not from the
+    later drain."""
+    clock = [100.0]
+    args = build_parser().parse_args(
+        ["--connect", "udpin:127.0.0.1:0", "--target", f"{LAT},{LON}",
+         "--peer-listen", "127.0.0.1:0", "--time-scale", "10"]
+    )  # fmt: skip
+    d = Daemon(config_from_args(args), clock=lambda: clock[0])
+    path = d.path
+    c = MavlinkCodec(1, 1)
+    path.on_link_data(c.encode(c.mav.heartbeat_encode(2, 12, 157, 393216, 4)), ("127.0.0.1", 1))
+    fix = c.mav.global_position_int_encode(
+        60_000, int(LAT * 1e7), int(LON * 1e7), 520_000, 20_000, 0, 0, 0, 0
+    )
+    path.on_link_data(c.encode(fix), ("127.0.0.1", 1))
+    assert path.frame is not None
+
+    async def main() -> None:
+        await path.exchange.start()
+        port = path.exchange.listen_port
+        assert port is not None
+        tx = PeerExchange(Heard(), None, (HostPort("127.0.0.1", port),))
+        await tx.start()
+        tx.set_identity(9)
+        try:
+            _gpi(tx, 60_000)
+            await asyncio.sleep(0.4)
+            clock[0] = 104.0  # 0.4 s of wall time at 10x
+            assert path.exchange.drain() == 1
+        finally:
+            await tx.close()
+            await path.exchange.close()
+
+    asyncio.run(main())
+    (peer,) = path.peers.members()
+    assert peer.sysid == 9
+    heard_ago_s = 104.0 - peer.heard_at_s
+    assert 3.5 <= heard_ago_s <= 10.0, heard_ago_s  # 0.4 s of wall = 4 s simulated
+    np.testing.assert_allclose(peer.ne_m, [0.0, 0.0], atol=1e-6)
