@@ -42,7 +42,14 @@ from pathlib import Path
 from typing import Any
 
 from bridge.errors import BridgeError, ConfigError
-from sitl.firmware import ardupilot_ports, locate, plan_ardupilot, plan_px4, prepare_px4
+from sitl.firmware import (
+    ardupilot_ports,
+    locate,
+    plan_ardupilot,
+    plan_px4,
+    prepare_px4,
+    px4_fault,
+)
 from sitl.plan import ProcessSpec
 from sitl.ports import ardupilot_instance_free, free_block, px4_instance_free
 
@@ -163,6 +170,14 @@ def _spawn(spec: ProcessSpec, log_file: Any) -> subprocess.Popen[bytes]:
     )  # fmt: skip
 
 
+def recording_fault(sim: str, log_path: Path) -> str | None:
+    """PX4's own fault at arming (``sitl.firmware.px4_fault``: its simulated sensors
+    stop), if the console log of a PX4 recording shows it; else None."""
+    if sim != "px4" or not log_path.exists():
+        return None
+    return px4_fault(f"px4 ({log_path.parent.name})", log_path.read_text(errors="replace"))
+
+
 @contextmanager
 def start_firmware(
     sim: str,
@@ -207,11 +222,18 @@ def start_firmware(
                 spec = ProcessSpec(name="mock", argv=argv)
                 fw = Firmware(f"udpin:127.0.0.1:{port}", _spawn(spec, log_file), workdir, log_path)
         yield fw
-    except BaseException:
+    except BaseException as exc:
         # Keep the working directory (the firmware's log) for the post-mortem.
         print(f"calibrate: firmware output kept in {log_path}", file=sys.stderr)
+        fault = recording_fault(sim, log_path)
+        if fault is not None and isinstance(exc, Exception):
+            raise CalibrationError(f"{fault}; then: {exc}") from exc
         raise
     else:
+        fault = recording_fault(sim, log_path)
+        if fault is not None:  # whatever the trace shows, it is not the firmware's model
+            print(f"calibrate: firmware output kept in {log_path}", file=sys.stderr)
+            raise CalibrationError(f"{fault}: the recording is not valid")
         shutil.rmtree(workdir, ignore_errors=True)
     finally:
         if fw is not None:

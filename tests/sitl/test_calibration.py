@@ -11,6 +11,7 @@ import pytest
 
 from mock_autopilot.dynamics import PRESETS
 from sitl import calibration as cal
+from sitl.firmware import PX4_FAULT
 
 
 @pytest.mark.parametrize("name", list(cal.TRACES))
@@ -118,6 +119,8 @@ def _build(env: str) -> str:
 @pytest.mark.slow
 @pytest.mark.xdist_group("realsitl")  # one real flight at a time (test_fly_realsitl.py)
 @pytest.mark.timeout(300)
+# Up to twice more if, and only if, PX4 had its own fault (sitl.calibrate.recording_fault).
+@pytest.mark.flaky(reruns=2, only_rerun=[PX4_FAULT])
 @pytest.mark.parametrize(
     ("sim", "env", "preset", "speed"),
     [

@@ -89,3 +89,20 @@ def test_a_thread_at_sched_fifo_is_counted() -> None:
     finally:
         child.kill()
         child.wait()
+
+
+def test_a_px4_recording_with_the_fault_is_named_invalid(tmp_path: Path) -> None:
+    """The calibration recording reads the same console: its error carries PX4_FAULT,
+    which is what lets its test run again (and nothing else does)."""
+    from sitl.calibrate import recording_fault
+
+    log = tmp_path / "nf-calib-px4-9-x" / "firmware.log"
+    log.parent.mkdir()
+    log.write_text(LOST)
+    said = recording_fault("px4", log)
+    assert said is not None and said.startswith(PX4_FAULT) and "nf-calib-px4-9-x" in said
+    log.write_text(FLEW)
+    assert recording_fault("px4", log) is None
+    log.write_text(LOST)
+    assert recording_fault("ardupilot", log) is None  # only PX4 has this fault
+    assert recording_fault("px4", tmp_path / "missing.log") is None
