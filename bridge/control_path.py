@@ -282,7 +282,7 @@ class ControlPath:
         if kind is SetpointKind.CLIMB:
             return law.climb(own, self.state.rel_alt_m, target)
         nb = self.peers.positions_ne_m(now)
-        obstacles = self.peers.obstacles_ne_m()
+        obstacles, obstacle_ids = self.peers.obstacles(now)
         target, feed_forward = self._guidance_target()
         t = self.sim_time_s()
         sp = law.guidance(
@@ -298,7 +298,7 @@ class ControlPath:
         self.rec.guidance(
             t, sp.step, own_ne_m=own, neighbours_ne_m=nb, target_ne_m=target,
             neighbour_ids=[p.sysid for p in self.peers.members()],
-            obstacles_ne_m=obstacles, obstacle_ids=[p.sysid for p in self.peers.lost()],
+            obstacles_ne_m=obstacles, obstacle_ids=obstacle_ids,
         )  # fmt: skip
         return sp.vel_ned_m_s, sp.yaw_rad
 

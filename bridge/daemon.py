@@ -137,7 +137,7 @@ class Daemon:
                 self.event(
                     "info",
                     f"peer {ev.sysid} left: team of {ev.n_team}; "
-                    "still avoided at its last position",
+                    "still avoided along the path it may have flown",
                 )
             else:
                 self.event("info", f"peer {ev.sysid} forgotten: no longer avoided")

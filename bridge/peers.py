@@ -6,9 +6,16 @@ actually there. Time is passed in (``now_s``, the daemon's clock); nothing here 
 
 A peer that falls silent has not necessarily gone: its bridge may have died while its
 vehicle holds position (the autopilot's offboard-loss failsafe). So a lost peer stays an
-*obstacle* at the last position it reported for ``obstacle_memory_s`` (default: for the
-rest of the flight); it is avoided but no longer counted in the spacing. Forgetting it at
-once let a re-spacing team fly through the silent vehicle (docs/bridge.md, "Peers").
+*obstacle* for ``obstacle_memory_s`` (default: for the rest of the flight); it is avoided
+but no longer counted in the spacing. Forgetting it at once let a re-spacing team fly
+through the silent vehicle (docs/bridge.md, "Peers"). A vehicle whose bridge stops
+flies its last setpoint until the firmware's offboard timeout (PX4 COM_OF_LOSS_T, 1 s by
+default; ArduPilot GUID_TIMEOUT, 3 s), then stops; a vehicle that lost only its link
+stops at once. So a lost peer is avoided along the whole path it may be on: from its last
+report along its last velocity for up to ``COAST_MAX_S`` (``PeerTable.obstacles``).
+Measured with ``nf-sitl vanish --coast --carry``: holding it at its last report let the
+team fly into a vehicle that flew on; carrying it to one point let it fly into one that
+stopped; the path avoids both.
 """
 
 from __future__ import annotations
@@ -26,6 +33,11 @@ REORDER_WINDOW_MS = 5000
 # 40 % lossy peer network 9 reports in a row go missing now and then. Carried for 1 s
 # at 5 m/s under the shaped law's 1.5 m/s^2 a report is at most 0.75 m off, held it is 5 m.
 EXTRAPOLATE_MAX_S = 1.0
+# A lost peer is avoided along the path it may have flown since its last report: its
+# last velocity for up to this long (the longer of the firmwares' offboard timeouts:
+# ArduPilot's GUID_TIMEOUT 3 s; PX4's COM_OF_LOSS_T 1 s), as points this far apart.
+COAST_MAX_S = 3.0
+OBSTACLE_STEP_M = 2.0
 
 
 @dataclass(frozen=True)
@@ -125,9 +137,32 @@ class PeerTable:
         vel = np.stack([p.vel_ned_m_s[:2] for p in members]).astype(np.float64)
         return np.asarray(q + vel * age[:, None])
 
-    def obstacles_ne_m(self) -> NDArray[np.float64]:
-        """Last reported positions of the lost peers, shape (K, 2), by system id."""
-        return _stack(self.lost())
+    def obstacles(self, now_s: float | None = None) -> tuple[NDArray[np.float64], list[int]]:
+        """The points to avoid the lost peers at, shape (K, 2), and whose each is, by
+        system id. Without ``now_s``, each peer's last report. With it, the path the peer
+        may have flown since: its last report moved on with its last velocity for the
+        time it has been silent, at most ``COAST_MAX_S``, a point every
+        ``OBSTACLE_STEP_M`` from the report to the end. Where on that path the vehicle
+        is depends on its firmware (it flies its last setpoint until the offboard
+        timeout, then stops), so all of it is avoided."""
+        points: list[NDArray[np.float64]] = []
+        ids: list[int] = []
+        for p in self.lost():
+            if now_s is None:
+                path = p.ne_m[None, :]
+            else:
+                carried = p.vel_ned_m_s[:2] * min(max(now_s - p.heard_at_s, 0.0), COAST_MAX_S)
+                m = math.ceil(float(np.hypot(*carried)) / OBSTACLE_STEP_M) + 1
+                path = p.ne_m + np.linspace(0.0, 1.0, m)[:, None] * carried
+            points.append(path)
+            ids += [p.sysid] * len(path)
+        if not points:
+            return np.zeros((0, 2), dtype=np.float64), ids
+        return np.concatenate(points).astype(np.float64), ids
+
+    def obstacles_ne_m(self, now_s: float | None = None) -> NDArray[np.float64]:
+        """The points of :meth:`obstacles` alone."""
+        return self.obstacles(now_s)[0]
 
     def __len__(self) -> int:
         return len(self._peers)

@@ -11,8 +11,21 @@ for a team of N - 1 under one of two policies:
   term (``nf_step(..., obstacles_ne_m=...)``, what the bridge does now).
 
 Same starts as ``nf-sitl sweep`` (``seeded_start``); single integrators, forward Euler,
-vectorised over runs. The silent vehicle is stopped at once; in flight it is last heard up
-to the peer timeout before the others drop it, and they keep avoiding it until then.
+vectorised over runs. By default the silent vehicle is stopped at once and avoided where
+it stopped; in flight it is last heard up to the peer timeout before the others drop it,
+and they keep avoiding it until then.
+
+A real vehicle whose bridge stops flies its last setpoint until the firmware's offboard
+timeout (PX4 COM_OF_LOSS_T, 1 s; ArduPilot GUID_TIMEOUT, 3 s). ``coast_s`` makes the
+silent vehicle fly on at its last velocity for that long before it stops; the others then
+avoid not where it is but where it may be: the path its last report and velocity give,
+for at most ``carry_s``, as points every ``bridge.peers.OBSTACLE_STEP_M`` from the last
+report on (0: the last report alone, the bridge's first design; the bridge now:
+``bridge.peers.COAST_MAX_S``). ``carry_point`` avoids only the far end of that path (its
+report carried forward, as the team carries a member), to measure that model too.
+``member_s`` (the bridge's peer timeout) keeps the silent vehicle a team member for that
+long first, at its last report carried forward by at most
+``bridge.peers.EXTRAPOLATE_MAX_S``, as the bridge does before it drops a peer.
 """
 
 from __future__ import annotations
@@ -42,6 +55,7 @@ from bridge.guidance.metrics import (
 )
 from bridge.guidance.nf import command, field, team_velocity
 from bridge.guidance.shaping import CommandShaper
+from bridge.peers import EXTRAPOLATE_MAX_S, OBSTACLE_STEP_M
 from sitl.batch import parse_counts, parse_seeds, seeded_start
 from sitl.sweep import add_batch_arguments
 
@@ -78,6 +92,10 @@ def simulate_vanish(
     policy: str,
     duration_s: float = 400.0,
     dt_s: float = 0.05,
+    coast_s: float = 0.0,
+    carry_s: float = 0.0,
+    carry_point: bool = False,
+    member_s: float = 0.0,
 ) -> list[VanishRun]:
     """Fly every seed with vehicle 0 falling silent at ``vanish_at_s``; see module doc."""
     if policy not in POLICIES:
@@ -88,6 +106,9 @@ def simulate_vanish(
         raise ConfigError("at", vanish_at_s, f"must be in [0, duration {duration_s:g} s)")
     if not (dt_s > 0 and math.isfinite(dt_s)):
         raise ConfigError("dt", dt_s, "must be a positive number of seconds")
+    for name, value in (("coast", coast_s), ("carry", carry_s), ("peer-timeout", member_s)):
+        if not (value >= 0 and math.isfinite(value)):
+            raise ConfigError(name, value, "must be a number of seconds >= 0")
     cfg.check_team(n)
     q0 = np.stack([seeded_start(s, n, cfg) for s in seeds])
     runs = q0.shape[0]
@@ -105,6 +126,17 @@ def simulate_vanish(
     eta_rest = np.empty((runs, steps - k_vanish + 1))
     rad_rest = np.empty_like(eta_rest)
     shaper = CommandShaper(cfg) if cfg.law == "shaped" else None
+    # The points the others avoid the silent vehicle at: fractions of its carried path.
+    m = (
+        1
+        if carry_s == 0 or carry_point
+        else math.ceil(cfg.max_speed_m_s * carry_s / OBSTACLE_STEP_M) + 1
+    )
+    frac = np.ones(1) if carry_point else np.linspace(0.0, 1.0, m)
+    seen_pts = np.concatenate([np.repeat(seen[:, :1], m, axis=1), seen[:, 1:]], axis=1)
+    team_pts = np.concatenate([np.repeat(team[:, :1], m, axis=1), team[:, 1:]], axis=1)
+    v_last = np.zeros((runs, 2))  # the silent vehicle's velocity when it fell silent
+    q_last = q0[:, 0].copy()  # and its position: its last report
     for k in range(steps + 1):
         d_min = np.minimum(d_min, min_pair_distance_m(q))
         if k >= k_vanish:
@@ -119,16 +151,41 @@ def simulate_vanish(
             v = team_velocity(q, tgt, cfg)
             if shaper is not None:
                 v = shaper.step_team(v, q, dt_s)
+        elif (k - k_vanish) * dt_s < member_s:
+            # Not yet timed out: still a member, carried forward as the bridge does.
+            silent_s = (k - k_vanish) * dt_s
+            believed = q.copy()
+            believed[:, 0] = q_last + v_last * min(silent_s, EXTRAPOLATE_MAX_S)
+            others = np.broadcast_to(believed[:, None], (runs, n - 1, n, 2))
+            f = field(q[:, 1:], others, valid, tgt[:, None], n, cfg)
+            v = np.zeros_like(q)
+            if silent_s < coast_s:
+                v[:, 0] = v_last
+            v[:, 1:] = command(f, q[:, 1:], tgt[:, None], n, cfg)
+            if shaper is not None:
+                last = shaper.last
+                flying = CommandShaper(cfg, None if last is None else last[:, 1:])
+                v[:, 1:] = flying.step(v[:, 1:], q[:, 1:], others, valid, dt_s)
+                shaper.last = v.copy()
         else:
-            others = np.broadcast_to(q[:, None], (runs, n - 1, n, 2))
+            silent_s = (k - k_vanish) * dt_s
+            carried = v_last * min(silent_s, carry_s)
+            path = q_last[:, None] + frac[None, :, None] * carried[:, None]  # (runs, m, 2)
+            believed = np.concatenate([path, q[:, 1:]], axis=1)  # silent first, then the rest
+            others = np.broadcast_to(believed[:, None], (runs, n - 1, m + n - 1, 2))
+            seen, team = seen_pts, team_pts
             f = field(q[:, 1:], others, seen, tgt[:, None], n - 1, cfg, spacing=team)
             v = np.zeros_like(q)
+            if silent_s < coast_s:  # flies its last setpoint until the firmware stops it
+                v[:, 0] = v_last
             v[:, 1:] = command(f, q[:, 1:], tgt[:, None], n - 1, cfg)
             if shaper is not None:
                 last = shaper.last
                 flying = CommandShaper(cfg, None if last is None else last[:, 1:])
                 v[:, 1:] = flying.step(v[:, 1:], q[:, 1:], others, seen, dt_s)
                 shaper.last = v.copy()
+        if k == k_vanish - 1:
+            v_last, q_last = v[:, 0].copy(), q[:, 0] + dt_s * v[:, 0]
         q = q + dt_s * v
     t_rest: Array = np.arange(steps - k_vanish + 1, dtype=np.float64) * dt_s
     out = []
@@ -190,6 +247,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="comma list: forget (drop the silent vehicle) and/or avoid (keep it as an "
         "obstacle, the bridge's behaviour); default both",
     )
+    p.add_argument(
+        "--coast",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="the silent vehicle flies on at its last velocity for S s before it stops, as "
+        "a real one does until its firmware's offboard timeout (PX4 1, ArduPilot 3); "
+        "default 0: it stops at once",
+    )
+    p.add_argument(
+        "--carry",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="the others avoid the path its last report and velocity give for at most S s, "
+        "a point every 2 m (the bridge: 3); default 0: its last report alone",
+    )
+    p.add_argument(
+        "--peer-timeout",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="keep the silent vehicle a member for S s first, carried forward as the bridge "
+        "carries a peer (the bridge: 2); default 0: an obstacle at once",
+    )
+    p.add_argument(
+        "--carry-point",
+        action="store_true",
+        help="with --carry: avoid only the far end of that path (the report carried forward)",
+    )
 
 
 def _times(text: str) -> list[float]:
@@ -212,7 +299,19 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     for n in counts:
         for t in times:
             for policy in policies:
-                runs = simulate_vanish(n, seeds, cfg, t, policy, args.duration, args.dt)
+                runs = simulate_vanish(
+                    n,
+                    seeds,
+                    cfg,
+                    t,
+                    policy,
+                    args.duration,
+                    args.dt,
+                    args.coast,
+                    args.carry,
+                    args.carry_point,
+                    args.peer_timeout,
+                )
                 if args.json:
                     for one in runs:
                         out.write(json.dumps(one.as_dict()) + "\n")

@@ -101,7 +101,7 @@ def field(
     target_ne_m broadcasts against own_ne_m. n_team sets the spacing parameter.
     spacing: (..., M), default ``valid``: which valid entries are team members that
     take part in the spacing term. A valid entry outside it is an obstacle only (it
-    enters G_i, not gamma_i): a peer that fell silent, kept where it was last heard.
+    enters G_i, not gamma_i): a peer that fell silent, along the path it may have flown.
     """
     team = valid if spacing is None else valid & spacing
     b2 = cfg.radius_m

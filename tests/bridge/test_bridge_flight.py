@@ -308,7 +308,7 @@ def test_peers_appear_and_vanish_team_respaces(fleet_factory: list[Fleet], tmp_p
     assert f.stop("bridge3", signal.SIGTERM) == 0  # a peer vanishes (its vehicle holds)
     # The remaining three notice after the peer timeout and re-space to N - 1.
     wait_for(lambda: "peer 4 left: team of 3" in f.log("bridge0"), 10, "peer timeout")
-    assert "still avoided at its last position" in f.log("bridge0")
+    assert "still avoided along the path it may have flown" in f.log("bridge0")
     wait_for(lambda: f.converged(three), 60, "team of 3 again", poll_s=0.2)
     # Vehicle 4 still holds where it was; nobody came near it (or anyone else).
     assert f.min_distance_over_run_m(four) > f.mission.collision_radius_m  # type: ignore[union-attr]

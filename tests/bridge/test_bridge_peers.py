@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bridge.peers import PeerState, PeerTable
+from bridge.peers import COAST_MAX_S, OBSTACLE_STEP_M, PeerState, PeerTable
 
 
 def report(sysid: int, t_s: float, tb_ms: int = 0, n: float = 0.0) -> PeerState:
@@ -83,3 +83,24 @@ def test_neighbours_are_carried_forward_with_their_velocity_to_now() -> None:
     # Never backwards, and never further than EXTRAPOLATE_MAX_S ahead.
     np.testing.assert_allclose(table.positions_ne_m(4.0)[0], [10.0, 0.0])
     np.testing.assert_allclose(table.positions_ne_m(9.0)[0], [13.0, -4.0])
+
+
+def test_a_lost_peer_is_avoided_along_the_path_it_may_have_flown() -> None:
+    """It may have stopped at its last report (its link died) or flown on at its last
+    velocity until its firmware's offboard timeout (its bridge died): every point of
+    that path, up to COAST_MAX_S, is avoided, and the path stops growing then."""
+    table = PeerTable(timeout_s=2.0, own_sysid=1)
+    table.update(PeerState(2, np.array([10.0, 0.0]), 10.0, np.array([4.0, 3.0, 0.0]), 0, 5.0))
+    table.update(report(3, 5.0, n=-30.0))  # hovering
+    assert [e.kind for e in table.expire(7.1)] == ["left", "left"]
+    points, ids = table.obstacles(7.1)  # silent 2.1 s at 5 m/s: 10.5 m, 7 points 1.75 m apart
+    assert ids == [2] * 7 + [3]
+    np.testing.assert_allclose(points[0], [10.0, 0.0])  # its last report
+    np.testing.assert_allclose(points[6], [10.0 + 4.0 * 2.1, 3.0 * 2.1])  # flown on
+    steps = np.hypot(*np.diff(points[:7], axis=0).T)
+    assert np.all(steps <= OBSTACLE_STEP_M + 1e-9) and np.allclose(steps, steps[0])
+    np.testing.assert_allclose(points[7], [-30.0, 0.0])  # a hovering one: one point
+    far, _ = table.obstacles(60.0)
+    np.testing.assert_allclose(far[0], [10.0, 0.0])
+    np.testing.assert_allclose(far[len(far) - 2], [10.0 + 4.0 * COAST_MAX_S, 3.0 * COAST_MAX_S])
+    assert table.obstacles_ne_m().tolist() == [[10.0, 0.0], [-30.0, 0.0]]  # no time: reports

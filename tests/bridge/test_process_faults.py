@@ -78,7 +78,7 @@ def test_killed_bridge_restarted_takes_its_airborne_vehicle_back(
         assert f.gcs.mode(1, "ardupilot") == "GUIDED"
     # The others drop it from the team, keep avoiding it, and re-space for two.
     wait_for(lambda: "peer 1 left: team of 2" in f.log("bridge1"), 10, "peer timeout")
-    assert "still avoided at its last position" in f.log("bridge1")
+    assert "still avoided along the path it may have flown" in f.log("bridge1")
     wait_for(lambda: f.converged([2, 3]), 60, "team of 2", poll_s=0.2)
 
     # The same bridge, the same flags: it takes the vehicle back in the air.
