@@ -151,38 +151,28 @@ def simulate_vanish(
             v = team_velocity(q, tgt, cfg)
             if shaper is not None:
                 v = shaper.step_team(v, q, dt_s)
-        elif (k - k_vanish) * dt_s < member_s:
-            # Not yet timed out: still a member, carried forward as the bridge does.
-            silent_s = (k - k_vanish) * dt_s
-            believed = q.copy()
-            believed[:, 0] = q_last + v_last * min(silent_s, EXTRAPOLATE_MAX_S)
-            others = np.broadcast_to(believed[:, None], (runs, n - 1, n, 2))
-            f = field(q[:, 1:], others, valid, tgt[:, None], n, cfg)
-            v = np.zeros_like(q)
-            if silent_s < coast_s:
-                v[:, 0] = v_last
-            v[:, 1:] = command(f, q[:, 1:], tgt[:, None], n, cfg)
-            if shaper is not None:
-                last = shaper.last
-                flying = CommandShaper(cfg, None if last is None else last[:, 1:])
-                v[:, 1:] = flying.step(v[:, 1:], q[:, 1:], others, valid, dt_s)
-                shaper.last = v.copy()
         else:
             silent_s = (k - k_vanish) * dt_s
-            carried = v_last * min(silent_s, carry_s)
-            path = q_last[:, None] + frac[None, :, None] * carried[:, None]  # (runs, m, 2)
-            believed = np.concatenate([path, q[:, 1:]], axis=1)  # silent first, then the rest
-            others = np.broadcast_to(believed[:, None], (runs, n - 1, m + n - 1, 2))
-            seen, team = seen_pts, team_pts
-            f = field(q[:, 1:], others, seen, tgt[:, None], n - 1, cfg, spacing=team)
+            if silent_s < member_s:
+                # Not yet timed out: still a member, carried forward as the bridge does.
+                believed = q.copy()
+                believed[:, 0] = q_last + v_last * min(silent_s, EXTRAPOLATE_MAX_S)
+                mask, spacing, n_team = valid, valid, n
+            else:
+                carried = v_last * min(silent_s, carry_s)
+                path = q_last[:, None] + frac[None, :, None] * carried[:, None]  # (runs, m, 2)
+                believed = np.concatenate([path, q[:, 1:]], axis=1)  # silent first
+                mask, spacing, n_team = seen_pts, team_pts, n - 1
+            others = np.broadcast_to(believed[:, None], (runs, n - 1, *believed.shape[1:]))
+            f = field(q[:, 1:], others, mask, tgt[:, None], n_team, cfg, spacing=spacing)
             v = np.zeros_like(q)
             if silent_s < coast_s:  # flies its last setpoint until the firmware stops it
                 v[:, 0] = v_last
-            v[:, 1:] = command(f, q[:, 1:], tgt[:, None], n - 1, cfg)
+            v[:, 1:] = command(f, q[:, 1:], tgt[:, None], n_team, cfg)
             if shaper is not None:
                 last = shaper.last
                 flying = CommandShaper(cfg, None if last is None else last[:, 1:])
-                v[:, 1:] = flying.step(v[:, 1:], q[:, 1:], others, seen, dt_s)
+                v[:, 1:] = flying.step(v[:, 1:], q[:, 1:], others, mask, dt_s)
                 shaper.last = v.copy()
         if k == k_vanish - 1:
             v_last, q_last = v[:, 0].copy(), q[:, 0] + dt_s * v[:, 0]
