@@ -92,6 +92,8 @@ class ControlPath:
         self.frame: MissionFrame | None = None
         self.target_ne_m = np.zeros(2)
         self.peers = PeerTable(cfg.peer_timeout_s, obstacle_memory_s=cfg.obstacle_memory_s)
+        # Range-only tracking (bridge/tracking_io.py); None: the target is known.
+        self.tracking = TrackingShell(cfg, self.wake.set) if cfg.estimate else None
         self.exchange = PeerExchange(
             self.on_peer,
             cfg.peer_listen,
@@ -99,12 +101,10 @@ class ControlPath:
             cfg.peer_broadcast_port,
             cfg.peer_broadcast_addr,
             label=cfg.log_name,
-            on_range=self._on_peer_range if cfg.estimate else None,
+            on_range=self.tracking.on_peer_message if self.tracking is not None else None,
             signing=self.signing.peers,
         )
         self._peer_sent_tb_ms: int | None = None  # the fix last reported to the peers
-        # Range-only tracking (bridge/tracking_io.py); None: the target is known.
-        self.tracking = TrackingShell(cfg, self.wake.set) if cfg.estimate else None
         # The setpoint: NF step, shaping, drift compensation, limits (bridge/setpoint_law.py).
         self.law = SetpointLaw(cfg)
         # Our own stalls, and what we may do after one (bridge/stalls.py).
@@ -443,7 +443,3 @@ class ControlPath:
         self._stamp(msg)
         if self.tracking is not None:
             self.tracking.on_system_time(msg)
-
-    def _on_peer_range(self, msg: Any) -> None:
-        if self.tracking is not None:
-            self.tracking.on_peer_message(msg)

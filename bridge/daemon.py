@@ -240,7 +240,8 @@ class Daemon:
             f"(decided before a stall), {st.sent_across} sent across a stall; "
             f"{st.stalls} stalls; autopilot link: "
             f"{path.link.send_errors} writes refused or cut short, "
-            f"{getattr(path.link, 'dropped', 0)} datagrams dropped by the kernel"
+            f"{getattr(path.link, 'dropped', 0)} datagrams dropped by the kernel; "
+            f"peer link: {path.exchange.send_errors} reports not sent"
         )
 
     async def run(self, stop: asyncio.Event, log_start_unix_ns: int | None = None) -> Outcome:

@@ -84,7 +84,6 @@ class PeerExchange:
         self.sent = 0
         self.send_errors = 0
         self.received = 0
-        self.drains = 0
 
     async def start(self) -> None:
         try:
@@ -107,7 +106,6 @@ class PeerExchange:
     def drain(self) -> int:
         """Read every datagram queued on the peer sockets (at most ``DRAIN_MAX`` each) and
         hand on what they carry. Returns how many datagrams were read."""
-        self.drains += 1
         n = 0
         for sock in (self._unicast, self._bcast):
             if sock is None:

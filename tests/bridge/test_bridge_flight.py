@@ -96,10 +96,11 @@ def test_signal_runs_end_action_and_exits_0_within_2_s(
     # What did not go as sent, counted in one line (a stall of a loaded machine may add
     # to the stalls; loopback refuses no datagram, and the buffer holds a second of them).
     end = re.search(r"end: (\d+) setpoints sent, (\d+) not sent .*; (\d+) stalls; "
-                    r"autopilot link: (\d+) writes refused .*, (\d+) datagrams dropped",
+                    r"autopilot link: (\d+) writes refused .*, (\d+) datagrams dropped .*; "
+                    r"peer link: (\d+) reports not sent",
                     f.log("bridge0"))  # fmt: skip
     assert end is not None, f.log("bridge0")[-2000:]
-    assert int(end[1]) > 10 and int(end[4]) == 0 and int(end[5]) == 0
+    assert int(end[1]) > 10 and int(end[4]) == 0 and int(end[5]) == 0 and int(end[6]) == 0
     # The flight log was finalized on the signal and holds what a rerun needs.
     flog = read_log(mcap)
     assert not flog.truncated
