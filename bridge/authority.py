@@ -63,7 +63,14 @@ class Authority:
             altitude_m=cfg.altitude_m,
             position_rate_hz=cfg.position_rate_hz,
             altitude_tolerance_m=cfg.altitude_tolerance_m,
-            timing=Timing(heartbeat_wait_s=cfg.heartbeat_wait_s, ekf_wait_s=cfg.startup_timeout_s),
+            timing=Timing(
+                heartbeat_wait_s=cfg.heartbeat_wait_s,
+                ekf_wait_s=cfg.startup_timeout_s,
+                # The stream is one setpoint a position, and re-sends into every gap of
+                # 1/resend_hz: ask for most of that floor, which a starved host still
+                # keeps (PX4 itself wants more than 2 Hz before it takes OFFBOARD).
+                prestream_min_rate_hz=0.8 * cfg.resend_hz,
+            ),
         )
 
     def setpoint_kind(self) -> SetpointKind:

@@ -178,7 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--resend-rate",
         type=float,
         metavar="HZ",
-        help="re-send the last setpoint when no new sample came (>= 10, default 20)",
+        help="re-send the last setpoint when none went out for 1/HZ s: positions stopped or "
+        "came late (>= 4; default half the position rate, at least 4: 5 at 10 Hz; each "
+        "position sends one anyway)",
     )
     t.add_argument(
         "--heartbeat-wait",

@@ -78,6 +78,10 @@ def parse_floats(
 
 TARGET_MODELS = ("static", "cv", "ct")
 
+#: The lowest re-send rate: when no position comes, PX4 (COM_OF_LOSS_T, 1 s) still sees
+#: several setpoints a second, room for lost datagrams.
+RESEND_MIN_HZ = 4.0
+
 
 @dataclass(frozen=True)
 class BridgeConfig:
@@ -108,7 +112,10 @@ class BridgeConfig:
     # vehicle, 5 (the 0.5 s before) every 10 s; PX4 gives its setpoint stream the same 1 s.
     position_timeout_s: float = 1.0
     position_rate_hz: float = 10.0
-    resend_rate_hz: float = 20.0
+    # A setpoint goes out with every own position; the last one is re-sent only when none
+    # went out for 1/resend_rate_hz, i.e. when samples stop or come late. Re-sending
+    # between samples carried nothing new and cost a wake-up each. None: ``resend_hz``.
+    resend_rate_hz: float | None = None
     resume_after_link_loss: bool = False
     geofence_radius_m: float = 1000.0
     climb_speed_m_s: float = 2.0
@@ -181,13 +188,13 @@ class BridgeConfig:
             raise ConfigError(
                 "drift_source", self.drift_source, "unknown", f"use {' or '.join(DRIFT_SOURCES)}"
             )
-        if self.resend_rate_hz < 10.0:
+        if self.resend_rate_hz is not None and not self.resend_rate_hz >= RESEND_MIN_HZ:
             raise ConfigError(
                 "resend_rate_hz",
                 self.resend_rate_hz,
-                "must be >= 10 Hz",
+                f"must be >= {RESEND_MIN_HZ:g} Hz",
                 "PX4 leaves OFFBOARD after 1 s without a setpoint (COM_OF_LOSS_T); "
-                "10 a second leave room for lost datagrams",
+                "4 a second, when no position comes, leave room for lost datagrams",
             )
         # A report carries one own fix, so reports come at most as fast as the fixes.
         report_hz = min(self.peer_rate_hz, self.position_rate_hz)
@@ -253,6 +260,14 @@ class BridgeConfig:
         """The drift estimate's low pass: as given, else the source's default (5 s for the
         reported velocity, 1 s for the reported position: ``bridge.drift.DEFAULT_TAU_S``)."""
         return drift.settings(self.drift_source, self.drift_tau_s, self.drift_max_m_s)[0]
+
+    @property
+    def resend_hz(self) -> float:
+        """The re-send rate in force: ``resend_rate_hz``, by default a gap of two positions
+        (5 Hz at the default 10 Hz), never below ``RESEND_MIN_HZ``."""
+        if self.resend_rate_hz is not None:
+            return self.resend_rate_hz
+        return max(RESEND_MIN_HZ, self.position_rate_hz / 2.0)
 
     @property
     def drift_limit_m_s(self) -> float:

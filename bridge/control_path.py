@@ -74,6 +74,10 @@ class ControlPath:
         self.authority = authority
         self.rec = rec
         self.wake = asyncio.Event()  # the tick loop's: something worth acting on came
+        self.tick_due_at_s = -math.inf  # when the tick loop wants to run next (its clock)
+        # A step wakes the tick this early (half a position period): the sample that
+        # would come just after the tick's instant is then the one it rides on.
+        self._tick_early_s = 0.5 / cfg.position_rate_hz
         self.spec = parse_url(cfg.connect)
         self.link: UdpLink | TcpLink | SerialLink = open_link(
             self.spec, self.on_link_data, self.on_link_batch
@@ -263,6 +267,8 @@ class ControlPath:
         sp = self.compute(now)
         if sp is not None:
             self.send_setpoint(now, *sp)
+        if now >= self.tick_due_at_s - self._tick_early_s:
+            self.wake.set()  # the tick's work in this wake-up, not in one of its own
 
     def compute(self, now: float) -> Setpoint | None:
         """The setpoint to send now, or None to send nothing."""

@@ -50,6 +50,9 @@ __all__ = ["EXIT_GEOFENCE", "Daemon", "Outcome", "StartupFailed"]
 
 MAV_STATE_ACTIVE = 4
 
+#: The start-up and safety tick (simulation seconds).
+TICK_S = 0.1
+
 EXIT_OK = 0
 EXIT_STARTUP_FAILED = 1
 EXIT_GEOFENCE = 3
@@ -87,8 +90,13 @@ class Daemon:
     # -- periodic work ------------------------------------------------------------------------
     async def _tick_loop(self) -> None:
         path, authority = self.path, self.authority
-        tick_s = 0.1  # start-up and safety tick (simulation seconds)
-        resend_s = 1.0 / self.cfg.resend_rate_hz
+        tick_s = TICK_S
+        # The tick rides on a guidance step's wake-up: ControlPath.control wakes it once it
+        # is due, so a vehicle streaming positions wakes the process once a sample, not once
+        # more for the tick (docs/benchmarks.md). Its own timer is the fallback, half a
+        # position period later, so that it does not race the sample's datagram.
+        fallback_s = tick_s + 0.5 / self.cfg.position_rate_hz
+        resend_s = 1.0 / self.cfg.resend_hz
         last_hb = -math.inf
         # Lateness is judged from one wake-up to the next, so that a stall anywhere in the
         # cycle counts (SIGSTOP in a message handler or in this loop's own work too), not
@@ -123,7 +131,8 @@ class Daemon:
             if now - path.last_sent_at_s >= resend_s and authority.commanding:
                 path.resend(now)
             path.wake.clear()
-            wait_s = tick_s
+            path.tick_due_at_s = now + tick_s
+            wait_s = fallback_s
             if authority.commanding:
                 wait_s = min(wait_s, path.last_sent_at_s + resend_s - path.now())
             woke_at = await self._wait(woke_at, max(wait_s, 0.0005) / path.time_rate())

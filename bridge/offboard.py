@@ -43,6 +43,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
 MSG_ID_LOCAL_POSITION_NED = 32
 MSG_ID_GLOBAL_POSITION_INT = 33
+MSG_ID_POSITION_TARGET_LOCAL_NED = 85
 MSG_ID_EKF_STATUS_REPORT = 193
 MSG_ID_EXTENDED_SYS_STATE = 245
 
@@ -325,7 +326,17 @@ class StartupMachine:
                 )
                 for name, msgid in ap.unused_streams
             ]
-            if not self.is_px4:
+            if self.is_px4:
+                # Read only by the flight log's command-latency check: at 10 Hz its own
+                # phase made it a wake-up of its own beside each position (docs/benchmarks.md).
+                self._stream_queue.append(
+                    Command(
+                        "interval POSITION_TARGET_LOCAL_NED",
+                        MAV_CMD_SET_MESSAGE_INTERVAL,
+                        (MSG_ID_POSITION_TARGET_LOCAL_NED, 500_000, 0, 0, 0, 0, 0),
+                    )
+                )
+            else:
                 self._stream_queue.append(
                     Command(
                         "interval EKF_STATUS_REPORT",

@@ -6,8 +6,10 @@ autopilot reports the target it is tracking in POSITION_TARGET_LOCAL_NED, stampe
 own ``time_boot_ms`` (the log's time line). A reported target equal, in float32, to a sent
 velocity identifies that setpoint; the latency is the report's time minus the time of the
 latest send of those values before it. The guidance changes its command at every step, so
-a match is unambiguous; a value re-sent unchanged matches its latest send, which makes
-the figure a lower bound. Only the guidance phase counts (sends and reports between a
+a match is unambiguous. Each step's value is sent once (re-sent only into a gap of
+1/``resend_rate_hz``), so the figure runs from the send to the report that shows it: a
+report shows the newest value, at most one guidance period old (0.1 s at 10 Hz) unless
+the command queued. Only the guidance phase counts (sends and reports between a
 vehicle's first and last guidance step); reports that match nothing are ignored. The
 mock reports exactly what it was sent. A real PX4 reports its position controller's
 setpoint (uORB vehicle_local_position_setpoint), which need not equal the command bit for

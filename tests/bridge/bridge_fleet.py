@@ -257,7 +257,7 @@ class Fleet:
             *peers,
             "--time-scale", str(self.speed), "--position-rate", "5",
             "--position-timeout", "3", "--link-timeout", "20", "--peer-timeout", "10",
-            "--resend-rate", "12", "--vehicle", str(i), "-v",
+            "--vehicle", str(i), "-v",
             *extra,
         ]  # fmt: skip
 
@@ -371,7 +371,8 @@ class LinkProxy:
     forwards to the bridge at ``bridge_port`` and the bridge's replies back to the mock from
     ``mock_side_port``, so the mock sees its usual peer. ``drop_all`` cuts the link both
     ways; ``drop_to_bridge`` holds message ids back from the bridge. Every
-    SET_POSITION_TARGET_LOCAL_NED of the bridge is recorded with the wall time.
+    SET_POSITION_TARGET_LOCAL_NED of the bridge is recorded with the wall time, and so is
+    every GLOBAL_POSITION_INT passed on to it.
     """
 
     def __init__(self, mock_side_port: int, bridge_port: int, vehicle_port: int) -> None:
@@ -384,6 +385,7 @@ class LinkProxy:
         self.drop_all = False
         self.drop_to_bridge: set[int] = set()
         self.setpoints: list[tuple[float, float, float]] = []  # (wall s, vn, ve)
+        self.positions: list[float] = []  # wall s of each GLOBAL_POSITION_INT forwarded
         self.lock = threading.Lock()
         self._codec = MavlinkCodec(250, 191)
         self._stop = False
@@ -407,6 +409,9 @@ class LinkProxy:
                               if frame_msgid(f) not in self.drop_to_bridge]  # fmt: skip
                     if frames:
                         self.b.sendto(b"".join(frames), self.bridge_addr)
+                        if any(frame_msgid(f) == 33 for f in frames):
+                            with self.lock:
+                                self.positions.append(time.monotonic())
                 else:
                     for msg in self._codec.parse_buffer(data):
                         if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
@@ -417,6 +422,10 @@ class LinkProxy:
     def setpoints_between(self, t0: float, t1: float) -> list[tuple[float, float, float]]:
         with self.lock:
             return [s for s in self.setpoints if t0 <= s[0] <= t1]
+
+    def positions_between(self, t0: float, t1: float) -> list[float]:
+        with self.lock:
+            return [t for t in self.positions if t0 <= t <= t1]
 
     def close(self) -> None:
         self._stop = True

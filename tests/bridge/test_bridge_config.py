@@ -120,7 +120,7 @@ def test_scenario_vehicle_out_of_range(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("kw", "field"),
     [
-        ({"resend_rate_hz": 5.0}, "resend_rate_hz"),
+        ({"resend_rate_hz": 3.0}, "resend_rate_hz"),
         ({"end_action": "crash"}, "end_action"),
         ({"time_scale": 0.0}, "time_scale"),
         ({"peer_timeout_s": 0.05}, "peer_timeout_s"),

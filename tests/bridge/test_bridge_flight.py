@@ -5,6 +5,7 @@ five at 4)."""
 from __future__ import annotations
 
 import contextlib
+import itertools
 import re
 import signal
 import socket
@@ -275,9 +276,10 @@ def test_stale_own_position_commands_zero_velocity(
         window = proxy.setpoints_between(t0, t1)
         # Setpoints keep flowing for the offboard watchdog, all through the stale spell:
         # some in every quarter of it. Their rate is benchmarks/bench_offboard_rate.py's
-        # business. Here the bridge re-sends at 12 Hz simulated, 120 Hz of wall time, and
-        # on a loaded host its wake-ups run late, each re-send counted from the last one;
-        # a rate asserted here failed at 5.6 Hz simulated, which is no stop.
+        # business. Here the bridge re-sends at 4 Hz simulated (its default beside 5 Hz
+        # positions), 40 Hz of wall time, and on a loaded host its wake-ups run late, each
+        # re-send counted from the last one; a rate asserted here once failed at 5.6 Hz
+        # simulated (of 12 asked), which is no stop.
         quarter = (t1 - t0) / 4
         per_quarter = [
             sum(1 for s in window if t0 + k * quarter <= s[0] < t0 + (k + 1) * quarter)
@@ -291,6 +293,32 @@ def test_stale_own_position_commands_zero_velocity(
             5,
             "guidance resumes",
         )
+    finally:
+        proxy.close()
+
+
+def test_one_setpoint_per_position_while_positions_flow(
+    fleet_factory: list[Fleet], tmp_path: Path
+) -> None:
+    """Each position sends one setpoint; the tick rides on it and re-sends nothing in
+    between (a re-send only fills a gap of 1/resend_hz, here 0.25 s simulated against
+    positions every 0.2 s). The old tick re-sent at 12 Hz: 2.4 setpoints a position."""
+    f, proxy = proxied(fleet_factory, tmp_path, "px4")
+    try:
+        wait_for(lambda: in_control(f, 1, "px4"), 40, "control")
+        wait_for(lambda: moving(proxy.setpoints[-3:]), 5, "moving")
+        t0 = time.monotonic()
+        time.sleep(1.5)  # 15 s simulated, 75 positions
+        t1 = time.monotonic()
+        positions = proxy.positions_between(t0, t1)
+        sent = [s[0] for s in proxy.setpoints_between(t0, t1)]
+        assert len(positions) >= 30, len(positions)
+        # A position the host delays past the gap gets one re-send: a few, not one a period.
+        assert len(sent) <= 1.3 * len(positions) + 2, (len(sent), len(positions))
+        assert len(sent) >= 0.8 * len(positions) - 2, (len(sent), len(positions))
+        period_wall_s = (positions[-1] - positions[0]) / (len(positions) - 1)
+        gaps = sorted(b - a for a, b in itertools.pairwise(sent))
+        assert gaps[len(gaps) // 2] >= 0.7 * period_wall_s, (gaps[len(gaps) // 2], period_wall_s)
     finally:
         proxy.close()
 
