@@ -14,7 +14,8 @@ the same presets):
   ``dynamics.Wander``, per (seed, vehicle), and white noise drawn per step from the
   run's own stream, ``WhiteNoise``).
 
-With ``drift`` the command goes through the bridge's drift compensation
+With ``drift`` (by default the model's own, ``MODEL_DRIFT``: PX4 SIH's model only) the
+command goes through the bridge's drift compensation
 (``bridge.drift``; ``nf-bridge --drift-compensation --drift-source``): the drift is
 measured from the reported positions (``position``) or from the velocity the vehicle
 flew (``velocity``, which is what an autopilot reports here), against the command in
@@ -89,6 +90,23 @@ class Drift:
 
     def label(self) -> str:
         return f"{self.source}, tau {self.time_constant_s:g} s, at most {self.limit_m_s:g} m/s"
+
+
+#: The drift compensation each vehicle model flies unless told otherwise: what the harness
+#: gives the bridges that fly the firmware it was fitted to (``sitl.plan``). PX4 SIH's
+#: vehicle drifts by metres while its velocity estimate misses it, so its reported
+#: positions show a drift that position feedback alone does not cancel (docs/guidance.md,
+#: "Drift measured from positions"). The others have none to cancel; on ArduCopter's model
+#: the compensation brings back reversals.
+MODEL_DRIFT: dict[str, Drift] = {"px4-sih": Drift("position")}
+
+#: ``simulate(drift=MODEL)``: the model's own (``MODEL_DRIFT``, else none).
+MODEL = "model"
+
+
+def model_drift(dynamics: str) -> Drift | None:
+    """The drift compensation flown on ``dynamics`` by default (None: off)."""
+    return MODEL_DRIFT.get(dynamics)
 
 
 class Tracking(Protocol):
@@ -217,7 +235,7 @@ def simulate(
     dynamics: str = "integrator",
     judge: str = "reported",
     tracking: TrackingSpec | None = None,
-    drift: Drift | None = None,
+    drift: Drift | str | None = MODEL,
 ) -> BatchResult:
     """Run every seed of one method and team size at once, on the vehicle model
     ``dynamics`` (a name in ``mock_autopilot.dynamics.PRESETS``), with the metrics
@@ -225,7 +243,12 @@ def simulate(
     flies on its estimate and every metric is about the true target (the ranges are
     taken at the positions the guidance sees, which differ from the truth only on a
     model with position noise). With ``drift`` the command is drift-compensated as the
-    bridge's is (module docstring)."""
+    bridge's is (module docstring); ``MODEL`` (the default) flies the model's own
+    (``MODEL_DRIFT``), None none."""
+    if isinstance(drift, str):
+        if drift != MODEL:
+            raise ConfigError("drift", drift, "unknown", f"use a Drift, None or {MODEL!r}")
+        drift = model_drift(dynamics)
     if dt_s <= 0 or not np.isfinite(dt_s):
         raise ConfigError("dt", dt_s, "must be a positive number of seconds")
     if duration_s <= 0 or not np.isfinite(duration_s):

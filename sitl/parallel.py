@@ -30,7 +30,7 @@ import numpy as np
 
 from bridge.errors import ConfigError
 from bridge.guidance.config import MissionConfig
-from sitl.batch import BatchResult, Drift, TrackingSpec, simulate
+from sitl.batch import MODEL, BatchResult, Drift, TrackingSpec, simulate
 from sitl.tracking import merge_results
 
 
@@ -44,7 +44,7 @@ class SweepParams:
     dynamics: str = "integrator"
     judge: str = "reported"
     tracking: TrackingSpec | None = None
-    drift: Drift | None = None
+    drift: Drift | str | None = MODEL  # sitl.batch.simulate's
 
 
 @dataclass(frozen=True)

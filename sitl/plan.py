@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING, Any
 
 import tomli_w
 
-from sitl.scenario import Scenario
+from sitl.batch import Drift, model_drift
+from sitl.scenario import Scenario, SimSpec
 
 if TYPE_CHECKING:
     from sitl.firmware import FirmwareVehicle
@@ -147,6 +148,17 @@ def peers_broadcast_by_default(scenario: Scenario, impaired_peers: bool) -> bool
     return not chosen and not impaired_peers
 
 
+def sim_drift(sim: SimSpec) -> Drift | None:
+    """The drift compensation the bridges fly with on ``sim`` unless the scenario's
+    [bridge] table sets ``drift_compensation``: the vehicle model's (``sitl.batch.MODEL_DRIFT``)
+    on real PX4 SIH and on the mock flying PX4 SIH's model, none elsewhere."""
+    if sim.simulator == "px4":
+        return model_drift("px4-sih")
+    if sim.simulator == "mock":
+        return model_drift(sim.dynamics)
+    return None
+
+
 def bridge_scenario(
     scenario: Scenario,
     ports: Ports,
@@ -180,6 +192,13 @@ def bridge_scenario(
         table = getattr(scenario, key)
         if table:
             doc[key] = dict(table)
+    drift = sim_drift(scenario.sim)
+    if drift is not None and "drift_compensation" not in doc.get("bridge", {}):
+        doc["bridge"] = {
+            **doc.get("bridge", {}),
+            "drift_compensation": True,
+            "drift_source": drift.source,
+        }
     if peer_broadcast:
         doc["peers"] = {
             **doc.get("peers", {}),

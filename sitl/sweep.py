@@ -20,7 +20,7 @@ from bridge.errors import ConfigError
 from bridge.guidance import MissionConfig
 from mock_autopilot.dynamics import PRESETS
 from sitl import parallel, tracking
-from sitl.batch import JUDGES, BatchResult, Drift, parse_counts, parse_seeds
+from sitl.batch import JUDGES, BatchResult, Drift, model_drift, parse_counts, parse_seeds
 
 
 def add_batch_arguments(p: argparse.ArgumentParser, duration_s: float) -> None:
@@ -62,14 +62,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "sees and what nf-sitl fly judges real firmware by) or truth; they differ only "
         "with a model's position noise",
     )
-    d = p.add_argument_group("drift compensation, as nf-bridge's (off by default)")
+    d = p.add_argument_group(
+        "drift compensation, as nf-bridge's (by default the model's: position on px4-sih, "
+        "as nf-sitl fly gives PX4 SIH's bridges; otherwise off)"
+    )
     d.add_argument(
         "--drift-compensation",
-        choices=DRIFT_SOURCES,
+        choices=(*DRIFT_SOURCES, "off"),
         default=None,
         metavar="SOURCE",
         help="cancel the drift measured from the reported positions (position) or from the "
-        "velocity flown (velocity), as nf-bridge --drift-compensation --drift-source does",
+        "velocity flown (velocity), as nf-bridge --drift-compensation --drift-source does; "
+        "off: none, whatever the model",
     )
     d.add_argument("--drift-tau", type=float, default=None, metavar="S",
                    help="time constant of the drift estimate's low pass, s (nf-bridge's "
@@ -240,8 +244,13 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     spec = tracking.spec_from_args(args)
     if args.chunk is not None and args.chunk < 1:
         raise ConfigError("--chunk", args.chunk, "must be >= 1 seed per task")
-    drift = None
-    if args.drift_compensation is not None:
+    if args.drift_compensation is None:
+        drift = model_drift(args.dynamics)
+        if drift is not None and (args.drift_tau is not None or args.drift_max is not None):
+            drift = Drift(drift.source, args.drift_tau, args.drift_max)
+    elif args.drift_compensation == "off":
+        drift = None
+    else:
         drift = Drift(args.drift_compensation, args.drift_tau, args.drift_max)
     params = parallel.SweepParams(
         cfg, args.duration, args.dt, dynamics=args.dynamics, judge=args.judge, tracking=spec,

@@ -14,7 +14,7 @@ from bridge.frames import MissionFrame
 from bridge.teamview import FlightTracker
 from sitl.fly import make_signing_key
 from sitl.plan import Ports, peers_broadcast_by_default, plan_flight
-from sitl.scenario import load_scenario, parse_scenario
+from sitl.scenario import Scenario, load_scenario, parse_scenario
 
 SCENARIOS = sorted(Path(__file__).parents[2].joinpath("sitl", "scenarios").glob("*.toml"))
 
@@ -51,6 +51,29 @@ def test_bad_scenarios_name_the_key(text: str, field: str) -> None:
     with pytest.raises(ConfigError) as info:
         parse_scenario(text)
     assert info.value.field == field
+
+
+def test_px4_sih_bridges_fly_the_drift_compensation_unless_the_scenario_says(
+    tmp_path: Path,
+) -> None:
+    """Real PX4 SIH and the mock on its model: the drift measured from positions (the
+    scenario's own [bridge] drift_compensation wins); elsewhere none."""
+    ports = Ports(base=30000, gcs=31000, peer_base=31500)
+
+    def drift(s: Scenario) -> tuple[bool, str]:
+        plan = plan_flight(s, ports, tmp_path, 1)
+        plan.scenario_path.write_text(plan.scenario_toml)
+        cfg = config_from_scenario(plan.scenario_path, 0)
+        return cfg.drift_compensation, cfg.drift_source
+
+    base = load_scenario(None)
+    assert drift(base) == (False, "velocity")  # the mock, q' = u
+    assert drift(base.with_overrides(dynamics="px4-sih")) == (True, "position")
+    assert drift(base.with_overrides(dynamics="arducopter-sitl")) == (False, "velocity")
+    assert drift(base.with_overrides(simulator="px4")) == (True, "position")
+    assert drift(base.with_overrides(simulator="ardupilot")) == (False, "velocity")
+    off = parse_scenario('name = "off"\n[bridge]\ndrift_compensation = false\n')
+    assert drift(off.with_overrides(simulator="px4")) == (False, "velocity")
 
 
 def test_plan_wires_ports_and_every_bridge_reads_its_own_vehicle(tmp_path: Path) -> None:

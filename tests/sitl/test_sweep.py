@@ -172,7 +172,7 @@ def test_drift_from_the_reported_position_holds_a_px4_team_on_its_slots() -> Non
     does the same): the drift measured from positions cancels it, the one measured from
     the velocity flown only cancels the model's slow velocity convergence."""
     seeds = [0, 1]
-    plain = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih")
+    plain = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih", drift=None)
     by_pos = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih", drift=Drift("position"))
     by_vel = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih",
                       drift=Drift("velocity", tau_s=1.0))  # fmt: skip
@@ -184,6 +184,34 @@ def test_drift_from_the_reported_position_holds_a_px4_team_on_its_slots() -> Non
     assert max(t_conv(by_pos)) < 60.0 < min(t_conv(plain))
     radial = [sum(m.radial_error for m in res.metrics) for res in (by_pos, by_vel, plain)]
     assert radial[0] < 0.5 * radial[1] < 0.5 * radial[2], radial
+
+
+def test_each_model_flies_its_own_drift_compensation_unless_told_off() -> None:
+    """PX4 SIH's model flies with the drift measured from positions, as nf-sitl fly gives
+    PX4 SIH's bridges; the others, and --drift-compensation off, fly none."""
+    seeds = [0, 1]
+
+    def t_conv(res: BatchResult) -> list[float | None]:
+        return [m.t_conv_s for m in res.metrics]
+
+    default = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih")
+    by_pos = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih", drift=Drift("position"))
+    off = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih", drift=None)
+    assert t_conv(default) == t_conv(by_pos) != t_conv(off)
+    ardu = simulate("nf", 3, seeds, CFG, 60.0, dynamics="arducopter-sitl")
+    ardu_off = simulate("nf", 3, seeds, CFG, 60.0, dynamics="arducopter-sitl", drift=None)
+    assert np.array_equal(ardu.final_ne_m, ardu_off.final_ne_m)
+
+    def cli(*extra: str) -> list[float | None]:
+        p = run_cli("sweep", "--vehicles", "3", "--seeds", "0:2", "--duration", "100",
+                    "--dynamics", "px4-sih", "--json", *extra)  # fmt: skip
+        assert p.returncode == 0, p.stderr
+        return [json.loads(line)["t_conv_s"] for line in p.stdout.splitlines()]
+
+    assert cli() == t_conv(default)
+    assert cli("--drift-compensation", "off") == t_conv(off)
+    with pytest.raises(ConfigError, match="drift"):
+        simulate("nf", 2, [0], CFG, 1.0, drift="models")
 
 
 def test_drift_compensation_is_held_to_the_speed_limit_and_checked() -> None:
