@@ -40,13 +40,17 @@ MODEL_NOTE = (
     "firmware it is the vehicle that wanders, and it reports where it is to 0.06 to "
     '0.22 m (docs/mock_autopilot.md, "It is the vehicle that wanders"), so the "truth" '
     "rows are the model's, not the firmware's. ArduCopter's model has no position noise, "
-    "so the two are equal there. The integrator rows are the NF sweep above.\n\n"
+    "so the two are equal there. PX4's model flies the drift compensation that `nf-sitl "
+    "fly` gives PX4 SIH's bridges (the drift measured from the reported positions, 1 s, at "
+    'most 0.5 m/s: `sitl.batch.MODEL_DRIFT`; docs/guidance.md, "Drift measured from '
+    'positions"); the others fly none. The integrator rows are the NF sweep above.\n\n'
 )
 
 UNIT_NOTE = (
     'The same starts under the first control law (`law = "unit"`: unit NF direction, '
     "speed min(v_max, L / tau), tau = 1 s, eps = 0.1; `bridge.guidance.config.unit_law`), "
-    'the before of docs/guidance.md, "Shaped command".\n\n'
+    'the before of docs/guidance.md, "Shaped command"; PX4\'s model with its drift '
+    "compensation, as above.\n\n"
 )
 
 LABELS = {
