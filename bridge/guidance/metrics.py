@@ -30,8 +30,17 @@ SPACING_ERROR_MAX_DEG = 1.0
 def radial_error(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:
     """max_i |r_i - b2| / b2, shape (...)."""
     return np.asarray(
-        np.max(np.abs(ranges_m(q_ne_m, target_ne_m) - cfg.radius_m), axis=-1) / cfg.radius_m
+        np.abs(ranges_m(q_ne_m, target_ne_m) - cfg.radius_m).max(axis=-1) / cfg.radius_m
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The (i, j), i < j, of a team of n (read-only: shared between calls)."""
+    iu, ju = np.triu_indices(n, k=1)
+    iu.flags.writeable = False
+    ju.flags.writeable = False
+    return iu, ju
 
 
 def min_pair_distance_m(q_ne_m: Array) -> Array:
@@ -39,9 +48,9 @@ def min_pair_distance_m(q_ne_m: Array) -> Array:
     n = q_ne_m.shape[-2]
     if n < 2:
         return np.full(q_ne_m.shape[:-2], np.inf)
-    iu, ju = np.triu_indices(n, k=1)
+    iu, ju = _pairs(n)
     d = q_ne_m[..., iu, :] - q_ne_m[..., ju, :]
-    return np.asarray(np.min(np.hypot(d[..., 0], d[..., 1]), axis=-1))
+    return np.asarray(np.hypot(d[..., 0], d[..., 1]).min(axis=-1))
 
 
 def spacing_error_deg(q_ne_m: Array, target_ne_m: Array) -> Array:
@@ -59,7 +68,7 @@ def spacing_error_deg(q_ne_m: Array, target_ne_m: Array) -> Array:
         return np.asarray(np.abs(sep - 90.0))
     b = np.sort(beta, axis=-1)
     gaps = np.diff(np.concatenate([b, b[..., :1] + 360.0], axis=-1), axis=-1)
-    return np.asarray(np.max(np.abs(gaps - 360.0 / n), axis=-1))
+    return np.asarray(np.abs(gaps - 360.0 / n).max(axis=-1))
 
 
 def slots_ne_m(n: int, rotation_rad: float, target_ne_m: Array, cfg: MissionConfig) -> Array:

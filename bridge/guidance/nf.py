@@ -106,7 +106,7 @@ def field(
     team = valid if spacing is None else valid & spacing
     b2 = cfg.radius_m
     d_t = own_ne_m - target_ne_m
-    r2 = np.sum(d_t**2, axis=-1)
+    r2 = (d_t**2).sum(axis=-1)
     rho = (r2 - b2**2) / b2**2
     gamma = rho**2
     grad_gamma = (4.0 * rho / b2**2)[..., None] * d_t
@@ -114,7 +114,7 @@ def field(
     hinge2 = np.zeros_like(r2)
 
     diff = own_ne_m[..., None, :] - others_ne_m  # q_i - q_j, (..., M, 2)
-    dist2 = np.sum(diff**2, axis=-1)
+    dist2 = (diff**2).sum(axis=-1)
 
     if n_team >= 2 and cfg.kappa > 0.0:
         dn = slot_chord_m(n_team, b2)
@@ -131,10 +131,10 @@ def field(
             h = np.where(team, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
         gamma = gamma + cfg.kappa * s.sum(axis=-1)
         # du/dq_i = -2 (q_i - q_j) / d_N^2
-        grad_gamma = grad_gamma + cfg.kappa * np.sum(
-            (ds_du * (-2.0 / dn2))[..., None] * diff, axis=-2
+        grad_gamma = grad_gamma + cfg.kappa * ((ds_du * (-2.0 / dn2))[..., None] * diff).sum(
+            axis=-2
         )
-        hinge2 = cfg.kappa * np.sum(h**2, axis=-1)
+        hinge2 = cfg.kappa * (h**2).sum(axis=-1)
 
     delta2 = cfg.collision_radius_m**2
     span2 = cfg.sensing_radius_m**2 - delta2
@@ -143,10 +143,8 @@ def field(
     # One-sided derivative 3 at t <= 0 so a vehicle inside the collision region is
     # still pushed out rather than left with a zero gradient.
     dc_dt = np.where(valid & (t < 1.0), 3.0 * (1.0 - t) ** 2, 0.0)
-    obstacle = np.prod(c, axis=-1)
-    grad_obstacle = np.sum(
-        (_exclusive_product(c) * dc_dt * (2.0 / span2))[..., None] * diff, axis=-2
-    )
+    obstacle = c.prod(axis=-1)
+    grad_obstacle = ((_exclusive_product(c) * dc_dt * (2.0 / span2))[..., None] * diff).sum(axis=-2)
 
     k = cfg.k
     denom = gamma**k + obstacle

@@ -52,6 +52,13 @@ Mask = NDArray[np.bool_]
 REVERSAL_DELTA_V_M_S = math.sqrt(3.0)
 
 
+def _norm(v: Array) -> Array:
+    """|v| over the last axis, kept: what ``np.linalg.norm(v, axis=-1, keepdims=True)``
+    computes for real arrays, to the bit, without its Python-level checks (this runs
+    several times a step for every vehicle)."""
+    return np.sqrt((v * v).sum(axis=-1, keepdims=True))
+
+
 def tangential_gain(n_team: int) -> float:
     """beta_N = 1 / cos(theta_N / 2): 2 for N = 3, 1.24 for 5, 1.08 for 8, 1 alone."""
     if n_team < 2:
@@ -81,7 +88,7 @@ def metric_velocity(
     and the obstacle term G_i (...,)."""
     b2 = cfg.radius_m
     rel = np.asarray(own_ne_m, dtype=np.float64) - target_ne_m
-    r = np.linalg.norm(rel, axis=-1, keepdims=True)
+    r = _norm(rel)
     radial = rel / np.where(r > 0.0, r, 1.0)
     # The goal's radial part of D, G grad rho^2 = G (4 rho / b2^2) (q - x), in metres is
     # G rho r / 2: r - b2 near the circle, but -r / 2 -> 0 towards the target, where a
@@ -92,13 +99,13 @@ def metric_velocity(
     goal_radial = g * (4.0 * rho / (b2 * b2)) * rel
     w = (b2 * b2 / 8.0) * (np.asarray(descent, dtype=np.float64) - goal_radial)
     w = w + g * (r - b2) * radial
-    w_r = np.sum(w * radial, axis=-1, keepdims=True) * radial
+    w_r = (w * radial).sum(axis=-1, keepdims=True) * radial
     w = w_r + tangential_gain(n_team) * (w - w_r)
-    e = np.linalg.norm(w, axis=-1, keepdims=True)
+    e = _norm(w)
     # Rescale before squaring: components near 1e-160 (a pair at one point) underflow.
-    big = np.max(np.abs(w), axis=-1, keepdims=True)
+    big = np.abs(w).max(axis=-1, keepdims=True)
     unit = w / np.where(big > 0.0, big, 1.0)
-    n = np.linalg.norm(unit, axis=-1, keepdims=True)
+    n = _norm(unit)
     unit = unit / np.where(n > 0.0, n, 1.0)
     return np.asarray(-unit * speed_profile(e, cfg))
 
@@ -122,18 +129,19 @@ def limit_closing(
     """
     out = np.array(u, dtype=np.float64, copy=True)
     los = np.asarray(others_ne_m, dtype=np.float64) - np.asarray(own_ne_m)[..., None, :]
-    d = np.linalg.norm(los, axis=-1)
+    d = np.sqrt((los * los).sum(axis=-1))
     los = los / np.where(d > 0.0, d, 1.0)[..., None]
-    limit = closing_speed_limit(d, cfg)
     ok = np.asarray(valid, dtype=bool) & (d > 0.0)
+    # No limit (inf) towards an entry that is not a valid other: max(c - inf, 0) is 0.
+    limit = np.where(ok, closing_speed_limit(d, cfg), np.inf)
     for j in range(los.shape[-2]):
-        closing = np.sum(out * los[..., j, :], axis=-1)
-        excess = np.where(ok[..., j], np.maximum(closing - limit[..., j], 0.0), 0.0)
-        out = out - excess[..., None] * los[..., j, :]
-    closing = np.sum(out[..., None, :] * los, axis=-1)
-    over = ok & (closing > limit)
+        los_j = los[..., j, :]
+        excess = np.maximum((out * los_j).sum(axis=-1) - limit[..., j], 0.0)
+        out = out - excess[..., None] * los_j
+    closing = (out[..., None, :] * los).sum(axis=-1)
+    over = closing > limit
     ratio = np.where(over, limit / np.where(over, closing, 1.0), 1.0)
-    return np.asarray(out * np.min(ratio, axis=-1, initial=1.0)[..., None])
+    return np.asarray(out * ratio.min(axis=-1, initial=1.0)[..., None])
 
 
 def team_others(q_ne_m: Array) -> tuple[Array, Mask]:
@@ -148,7 +156,7 @@ def slew(previous: Array, desired: Array, dt_s: float, cfg: MissionConfig) -> Ar
     """Part 2: move from the previous command towards the desired one by at most a dt."""
     prev = np.asarray(previous, dtype=np.float64)
     step = np.asarray(desired, dtype=np.float64) - prev
-    size = np.linalg.norm(step, axis=-1, keepdims=True)
+    size = _norm(step)
     room = cfg.accel_m_s2 * max(float(dt_s), 0.0)
     return np.asarray(prev + step * np.minimum(1.0, room / np.where(size > 0.0, size, 1.0)))
 

@@ -19,6 +19,7 @@ from bridge.guidance.nf import team_velocity
 from bridge.guidance.shaping import (
     REVERSAL_DELTA_V_M_S,
     CommandShaper,
+    _norm,
     closing_speed_limit,
     limit_closing,
     metric_velocity,
@@ -199,3 +200,19 @@ def test_six_vehicles_with_one_starting_near_the_target_all_reach_the_circle() -
 
     (m,) = simulate("nf", 6, [14], CFG, duration_s=200.0).metrics
     assert m.success and m.radial_error < 0.01
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(
+        st.floats(min_value=-1e150, max_value=1e150, allow_nan=False, allow_subnormal=True),
+        min_size=6,
+        max_size=6,
+    )
+)
+def test_the_hot_path_norm_is_numpys_to_the_bit(values: list[float]) -> None:
+    """shaping._norm replaces np.linalg.norm(v, axis=-1, keepdims=True) in the per-step
+    path (its Python checks cost more than the arithmetic on a few elements): the same
+    result to the bit, tiny, huge and zero rows included."""
+    v = np.asarray(values, dtype=np.float64).reshape(3, 2)
+    assert np.array_equal(_norm(v), np.linalg.norm(v, axis=-1, keepdims=True))
