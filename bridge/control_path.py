@@ -166,14 +166,15 @@ class ControlPath:
         if codec is None:
             codec = self.signing.codec(255, 0, datagram=not self.link.is_stream)
             self._rx_codecs[addr] = codec
-        msgs = codec.parse_buffer(data)
+        # Only what a handler or a waiter reads is decoded; the log keeps every byte.
+        msgs = codec.parse_buffer(data, wanted=self.dispatcher.wanted)
         self.rec.mavlink(self.sim_time_s(), "in", data)
         for msg in msgs:
             src = msg.get_srcSystem()
             if self.sysid is not None:
                 if src != self.sysid:
                     continue
-                self.state.heard(self.now())  # any valid message proves the link
+                self.state.heard(self.now())  # any message it reads proves the link
             self.dispatcher.dispatch(msg)
             if src == self.sysid and msg.get_srcComponent() == 1:
                 self.signing.heard_autopilot(msg, addr, self.spec.kind == "udpin")

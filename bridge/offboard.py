@@ -44,6 +44,7 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MSG_ID_LOCAL_POSITION_NED = 32
 MSG_ID_GLOBAL_POSITION_INT = 33
 MSG_ID_POSITION_TARGET_LOCAL_NED = 85
+MSG_ID_SYS_STATUS = 1
 MSG_ID_EKF_STATUS_REPORT = 193
 MSG_ID_EXTENDED_SYS_STATE = 245
 
@@ -334,6 +335,15 @@ class StartupMachine:
                         "interval POSITION_TARGET_LOCAL_NED",
                         MAV_CMD_SET_MESSAGE_INTERVAL,
                         (MSG_ID_POSITION_TARGET_LOCAL_NED, 500_000, 0, 0, 0, 0, 0),
+                    )
+                )
+                # Not read here, kept for the log (battery, sensor health); PX4's onboard
+                # link sends it at 5 Hz unasked.
+                self._stream_queue.append(
+                    Command(
+                        "interval SYS_STATUS",
+                        MAV_CMD_SET_MESSAGE_INTERVAL,
+                        (MSG_ID_SYS_STATUS, 1_000_000, 0, 0, 0, 0, 0),
                     )
                 )
             else:

@@ -290,9 +290,14 @@ class Px4(Autopilot):
     speed_limit_param: str = "MPC_XY_VEL_MAX"
     sysid_param: str = "MAV_SYS_ID"
     # Measured on PX4 v1.16 SIH's onboard link (14540 + i), about 520 messages/s in all;
-    # these are 90 % of it. LOCAL_POSITION_NED is turned off for every autopilot; kept:
-    # GLOBAL_POSITION_INT (asked at the guidance rate), POSITION_TARGET_LOCAL_NED (the
-    # command-latency check), HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME.
+    # the first ten are 90 % of it. Once they were off, the rest was still 31 messages a
+    # second beside the 10 positions, TIMESYNC alone at 10 Hz on a phase of its own
+    # (docs/benchmarks.md, "Only what is read"); none of it is read. LOCAL_POSITION_NED is
+    # turned off for every autopilot; kept: GLOBAL_POSITION_INT (asked at the guidance
+    # rate), POSITION_TARGET_LOCAL_NED (the command-latency check), HEARTBEAT, SYS_STATUS
+    # (asked at 1 Hz), EXTENDED_SYS_STATE, SYSTEM_TIME, and COMMAND_ACK and STATUSTEXT,
+    # which are not streams. MISSION_CURRENT (1 Hz) stays: PX4's mission manager sends
+    # it whatever its interval says (measured).
     unused_streams: tuple[tuple[str, int], ...] = (
         ("ATTITUDE", 30),  # 116 Hz
         ("HIGHRES_IMU", 105),  # 62 Hz
@@ -304,6 +309,20 @@ class Px4(Autopilot):
         ("SERVO_OUTPUT_RAW", 36),
         ("VFR_HUD", 74),
         ("GPS_RAW_INT", 24),  # 10 Hz
+        ("TIMESYNC", 111),  # 10 Hz
+        ("ESTIMATOR_STATUS", 230),  # 1 Hz, and so on
+        ("OPEN_DRONE_ID_LOCATION", 12901),
+        ("OPEN_DRONE_ID_SYSTEM", 12904),
+        ("SCALED_PRESSURE", 29),
+        ("PING", 4),
+        ("LINK_NODE_STATUS", 8),
+        ("BATTERY_STATUS", 147),  # 0.5 Hz
+        ("HOME_POSITION", 242),
+        ("VIBRATION", 241),
+        ("TIME_ESTIMATE_TO_TARGET", 380),
+        ("CURRENT_MODE", 436),
+        ("CURRENT_EVENT_SEQUENCE", 411),
+        ("POSITION_TARGET_GLOBAL_INT", 87),
     )
 
     def set_mode_params(self, mode: str) -> tuple[float, float, float, float, float, float, float]:

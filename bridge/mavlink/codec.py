@@ -38,6 +38,7 @@ __all__ = [
     "is_mavlink2",
     "is_signed",
     "mavlink2",
+    "msgid_of",
 ]
 
 MAVLINK1_MAGIC = 0xFE
@@ -94,16 +95,21 @@ class MavlinkCodec:
         Returns pymavlink message objects (``msg.get_type()``, ``msg.get_srcSystem()``,
         fields as attributes). ``BAD_DATA`` and unknown message ids are not returned.
 
-        ``wanted`` (datagram mode only): message ids the caller uses. A datagram made
-        only of well-framed messages with other ids is dropped unread (counted in
-        :attr:`rx_skipped`), which saves the decode of a 50 Hz stream nobody reads.
-        Anything that does not frame cleanly is parsed as usual.
+        ``wanted`` (datagram mode only): message ids the caller uses. In a datagram made
+        of well-framed messages, the frames with other ids are dropped unread (each
+        counted in :attr:`rx_skipped`), which saves the decode of streams nobody reads
+        (an autopilot bundles several messages in one datagram). Anything that does not
+        frame cleanly is parsed as usual.
         """
         if wanted is not None and self.datagram:
-            ids = datagram_msgids(data)
-            if ids is not None and not any(i in wanted for i in ids):
-                self.rx_skipped += 1
-                return []
+            frames = datagram_frames(data)
+            if frames is not None:
+                keep = [f for f in frames if frame_msgid(f) in wanted]
+                if len(keep) < len(frames):
+                    self.rx_skipped += len(frames) - len(keep)
+                    if not keep:
+                        return []
+                    data = keep[0] if len(keep) == 1 else b"".join(keep)
         out: list[Any] = []
         try:
             msgs = self.mav.parse_buffer(data) or []
@@ -177,6 +183,15 @@ def datagram_frames(data: bytes) -> tuple[bytes, ...] | None:
         frames.append(data[i : i + size])
         i += size
     return tuple(frames) if i == n and frames else None
+
+
+def msgid_of(name: str) -> int:
+    """The message id of a message type name (``"HEARTBEAT"`` -> 0); ``KeyError`` if the
+    dialect does not know it."""
+    msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
+    if not isinstance(msgid, int):
+        raise KeyError(f"no MAVLink message {name!r} in the ardupilotmega dialect")
+    return msgid
 
 
 def frame_msgid(frame: bytes) -> int:

@@ -3,7 +3,9 @@
 Handlers are registered per message type (``"HEARTBEAT"``); a type with no handler is
 reported once at debug level. ``expect(type, match, timeout_s)`` waits for the next message
 of ``type`` for which ``match(msg)`` holds, and always removes its waiter (``finally``),
-whether it got the message, timed out or was cancelled.
+whether it got the message, timed out or was cancelled. :attr:`Dispatcher.wanted` is the
+set of message ids something is registered for, so that a link can leave the others
+undecoded (:meth:`bridge.mavlink.codec.MavlinkCodec.parse_buffer`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import contextlib
 import logging
 from collections.abc import Callable, Iterator
 from typing import Any
+
+from bridge.mavlink.codec import msgid_of
 
 log = logging.getLogger(__name__)
 
@@ -26,9 +30,16 @@ class Dispatcher:
         self._queues: list[tuple[str, Callable[[Any], bool], asyncio.Queue[Any]]] = []
         self._unknown: set[str] = set()
         self._label = label
+        self.wanted: frozenset[int] = frozenset()
+
+    def _update_wanted(self) -> None:
+        names = {*self._handlers, *(w[0] for w in self._waiters), *(q[0] for q in self._queues)}
+        self.wanted = frozenset(msgid_of(n) for n in names)
 
     def on(self, msg_type: str, handler: Handler) -> None:
+        msgid_of(msg_type)  # a typo must not silently filter the message out
         self._handlers.setdefault(msg_type, []).append(handler)
+        self._update_wanted()
 
     def dispatch(self, msg: Any) -> None:
         kind = msg.get_type()
@@ -62,6 +73,7 @@ class Dispatcher:
         fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         entry = (msg_type, match, fut)
         self._waiters.append(entry)
+        self._update_wanted()
         try:
             if send is not None:
                 send()
@@ -69,6 +81,7 @@ class Dispatcher:
                 return await fut
         finally:
             self._waiters.remove(entry)
+            self._update_wanted()
             if not fut.done():
                 fut.cancel()
 
@@ -83,7 +96,9 @@ class Dispatcher:
         queue: asyncio.Queue[Any] = asyncio.Queue()
         entry = (msg_type, match, queue)
         self._queues.append(entry)
+        self._update_wanted()
         try:
             yield queue
         finally:
             self._queues.remove(entry)
+            self._update_wanted()

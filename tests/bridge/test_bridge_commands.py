@@ -51,7 +51,8 @@ async def rig(
     rx = MavlinkCodec(255, 0)
     link = UdpLink(
         parse_url(f"udpout:127.0.0.1:{port}"),
-        lambda data, _a: [d.dispatch(m) for m in rx.parse_buffer(data)],
+        # As the bridge reads its link: only what the dispatcher waits for is decoded.
+        lambda data, _a: [d.dispatch(m) for m in rx.parse_buffer(data, wanted=d.wanted)],
     )
     await link.start()
     tx = MavlinkCodec(1, 191)
@@ -103,3 +104,26 @@ def test_in_progress_waits_for_the_final_result() -> None:
         await link.close()
 
     asyncio.run(go())
+
+
+def test_the_dispatcher_wants_what_is_registered_or_awaited_and_nothing_else() -> None:
+    d = Dispatcher("test")
+    assert d.wanted == frozenset()
+    d.on("HEARTBEAT", lambda m: None)
+    d.on("GLOBAL_POSITION_INT", lambda m: None)
+    assert d.wanted == {0, 33}
+    with d.subscribe("COMMAND_ACK", lambda m: True):
+        assert d.wanted == {0, 33, 77}
+    assert d.wanted == {0, 33}  # the subscription ended: COMMAND_ACK is skipped again
+
+    async def go() -> None:
+        task = asyncio.ensure_future(d.expect("SYSTEM_TIME", lambda m: True, 0.05))
+        await asyncio.sleep(0)
+        assert d.wanted == {0, 33, 2}
+        with pytest.raises(TimeoutError):
+            await task
+        assert d.wanted == {0, 33}
+
+    asyncio.run(go())
+    with pytest.raises(KeyError, match="HEARTBEET"):
+        d.on("HEARTBEET", lambda m: None)  # a typo would filter the message out unseen

@@ -79,16 +79,18 @@ def test_datagram_msgids_reads_headers_of_every_frame_kind() -> None:
     assert datagram_msgids(b"") is None
 
 
-def test_parse_buffer_skips_unwanted_datagrams_but_never_wanted_ones() -> None:
+def test_parse_buffer_skips_unwanted_frames_but_never_wanted_ones() -> None:
     a, b = MavlinkCodec(7, 1), MavlinkCodec(255, 190)
     hb = a.encode(a.mav.heartbeat_encode(2, 12, 0, 0, 3, 3))
     att = a.encode(a.mav.attitude_encode(1, 0.1, 0.2, 0.3, 0, 0, 0))
-    wanted = frozenset({0})
+    gpi = a.encode(a.mav.global_position_int_encode(5, 1, 2, 3, 4, 0, 0, 0, 0))
+    wanted = frozenset({0, 33})
     assert b.parse_buffer(att, wanted=wanted) == [] and b.rx_skipped == 1
-    assert [m.get_type() for m in b.parse_buffer(att + hb, wanted=wanted)] == [
-        "ATTITUDE",
-        "HEARTBEAT",
-    ]
+    # A datagram that bundles several messages: only the wanted ones are decoded, in order.
+    got = b.parse_buffer(att + hb + att + gpi, wanted=wanted)
+    assert [m.get_type() for m in got] == ["HEARTBEAT", "GLOBAL_POSITION_INT"]
+    assert got[1].time_boot_ms == 5 and b.rx_skipped == 3 and b.rx_errors == 0
     assert [m.get_type() for m in b.parse_buffer(hb, wanted=wanted)] == ["HEARTBEAT"]
+    assert [m.get_type() for m in b.parse_buffer(att + hb)] == ["ATTITUDE", "HEARTBEAT"]
     # Not cleanly framed: parsed as usual, so nothing wanted can hide behind garbage.
     assert [m.get_type() for m in b.parse_buffer(b"\x01" + hb, wanted=wanted)] == ["HEARTBEAT"]
