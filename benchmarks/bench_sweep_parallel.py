@@ -1,10 +1,11 @@
 """Benchmark: `nf-sitl sweep --workers K` against the serial sweep.
 
     .venv/bin/python benchmarks/bench_sweep_parallel.py [--runs 100] [--big-runs 1000]
-        [--sweeps 10] [--n 8] [--duration 600] [--estimate]
+        [--sweeps 10] [--n 8] [--duration 600] [--table 2,3,4,5,6,8,12,16] [--estimate]
 
-Issue targets: 2 workers give at least 1.8x the throughput of 1 (both on the process
-pool: the same ``--runs``-run sweep, and ``--runs`` runs per worker); and a
+Issue targets: 2 workers give at least 1.8x the throughput of 1 (all on the process
+pool: the same ``--runs``-run sweep of one team size, ``--runs`` runs per worker, and a
+sweep over the ``--table`` team sizes, planned as ``nf-sitl sweep`` plans it); and a
 ``--big-runs``-run sweep on 2 workers takes at most 0.6x the time of ``--sweeps``
 sequential serial sweeps of ``--big-runs / --sweeps`` runs.
 Every timing includes the pool's start-up and the merge, as the command does.
@@ -30,6 +31,19 @@ def sweep_s(executor: parallel.Executor, seeds: range, n: int, chunks: int, p: o
     return time.perf_counter() - t0
 
 
+def table_s(
+    executor: parallel.Executor, sizes: list[int], runs: int, slots: int, p: object
+) -> float:
+    """A sweep over several team sizes, planned as ``nf-sitl sweep`` plans it."""
+    assert isinstance(p, parallel.SweepParams)
+    chunks = parallel.chunks_per_batch(slots, len(sizes))
+    tasks = parallel.largest_first(parallel.plan(["nf"], sizes, list(range(runs)), chunks))
+    t0 = time.perf_counter()
+    for _ in executor(tasks, p):
+        pass
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--runs", type=int, default=100)
@@ -43,6 +57,11 @@ def main() -> None:
         action="store_true",
         help="fly on the target estimate from ranges (nf-sitl sweep --estimate's defaults); "
         "such batches split since each run's filter is its own",
+    )
+    ap.add_argument(
+        "--table",
+        default="2,3,4,5,6,8,12,16",
+        help="team sizes of the table sweep (docs/results.md's), --runs runs each; '' skips it",
     )
     args = ap.parse_args()
     tracking = EstimateSpec() if args.estimate else None
@@ -69,6 +88,16 @@ def main() -> None:
         f"same chunk, {args.runs} runs per worker: 2 workers {twice:.1f} s for "
         f"{2 * args.runs} runs: {2 * one / twice:.2f}x the throughput of 1 (target >= 1.8x)"
     )
+
+    if args.table:
+        sizes = [int(x) for x in args.table.split(",")]
+        one = table_s(parallel.local(1), sizes, args.runs, 1, params)
+        two = table_s(parallel.local(2), sizes, args.runs, 2, params)
+        print(
+            f"table sweep, N = {args.table}, {args.runs} runs each (every batch whole): "
+            f"1 worker {one:.1f} s, 2 workers {two:.1f} s: {one / two:.2f}x the throughput "
+            "(target >= 1.8x)"
+        )
 
     each = args.big_runs // args.sweeps
     seq = 0.0

@@ -184,6 +184,49 @@ class WhiteNoise:
         return self._buf[:, k - self._start]
 
 
+class SampleSeries:
+    """The per-sample metrics of every run, (R, K + 1) each: eta_D, the radial error, the
+    closest pair and the spacing error. ``add(k, q, target)`` keeps sample k's judged
+    positions (R, N, 2) and target (R, 2); every ``block`` samples they are evaluated in
+    one call per metric over (block, R, N, 2), so the per-step Python cost of four numpy
+    pipelines is paid once a block (docs/benchmarks.md, "Per-step cost"). The same
+    element-wise operations and the same last-axis reductions as one call per sample:
+    the same numbers to the bit."""
+
+    def __init__(self, runs: int, n: int, samples: int, cfg: MissionConfig, block: int = 25):
+        self.cfg = cfg
+        self.eta = np.empty((runs, samples))
+        self.radial = np.empty((runs, samples))
+        self.min_pair = np.empty((runs, samples))
+        self.spacing = np.empty((runs, samples))
+        self._q = np.empty((block, runs, n, 2))
+        self._tgt = np.empty((block, runs, 2))
+        self._first = 0  # the sample in slot 0
+        self._used = 0
+
+    def add(self, k: int, q_ne_m: Array, target_ne_m: Array) -> None:
+        if self._used == 0:
+            self._first = k
+        self._q[self._used] = q_ne_m
+        self._tgt[self._used] = target_ne_m
+        self._used += 1
+        if self._used == self._q.shape[0]:
+            self.flush()
+
+    def flush(self) -> None:
+        """Evaluate what is kept (called by ``add`` when the block is full, and once at
+        the end)."""
+        m = self._used
+        if m == 0:
+            return
+        q, tgt, cols = self._q[:m], self._tgt[:m], slice(self._first, self._first + m)
+        self.eta[:, cols] = eta_d(q, tgt, self.cfg).T
+        self.radial[:, cols] = radial_error(q, tgt, self.cfg).T
+        self.min_pair[:, cols] = min_pair_distance_m(q).T
+        self.spacing[:, cols] = spacing_error_deg(q, tgt).T
+        self._used = 0
+
+
 @dataclass(frozen=True)
 class BatchResult:
     """Runs of one method and team size. ``trajectories`` is (R, K, N, 2) sampled every
@@ -264,9 +307,7 @@ def simulate(
     tgt = np.broadcast_to(target, (runs, 2))
     steps = round(duration_s / dt_s)
     t: Array = np.arange(steps + 1, dtype=np.float64) * dt_s
-    eta = np.empty((runs, steps + 1))
-    rad = np.empty((runs, steps + 1))
-    mind = np.empty((runs, steps + 1))
+    series = SampleSeries(runs, n, steps + 1, cfg)
     rec: list[Array] = []
     q = q0.copy()
     xy = XYState.at_rest((runs, n))
@@ -277,7 +318,6 @@ def simulate(
     smooth = StreamingSmoothness(runs, n, steps, dt_s)
     shaped = method in ("nf", "dnf") and law_cfg.law == "shaped"
     shaper = CommandShaper(law_cfg) if shaped else None
-    spacing = np.empty((runs, steps + 1))
     tgt0 = tgt
     w_hat = np.zeros((runs, n, 2))
     sent: Array | None = None  # the command in force over the last step
@@ -295,11 +335,7 @@ def simulate(
                 seen = seen + white.at(k)
         else:
             seen = q
-        judged = seen if judge == "reported" else q
-        eta[:, k] = eta_d(judged, tgt, cfg)
-        rad[:, k] = radial_error(judged, tgt, cfg)
-        mind[:, k] = min_pair_distance_m(judged)
-        spacing[:, k] = spacing_error_deg(judged, tgt)
+        series.add(k, seen if judge == "reported" else q, tgt)
         if record_every and k % record_every == 0:
             rec.append(q.copy())
         if k == steps:
@@ -326,6 +362,8 @@ def simulate(
             progress(k, steps)
     if progress is not None:
         progress(steps, steps)
+    series.flush()
+    eta, rad, mind, spacing = series.eta, series.radial, series.min_pair, series.spacing
     final = seen if judge == "reported" else q
     metrics = tuple(
         summarize(t, eta[r], rad[r], mind[r], q0[r], final[r], tgt[r], cfg) for r in range(runs)

@@ -1,8 +1,10 @@
 """A sweep's batches as tasks, run in-process, on local processes or on a Dask cluster.
 
 Plan, then run: ``plan`` turns (methods, team sizes, seeds) into ``Task``s, each one call
-of ``sitl.batch.simulate`` on a chunk of seeds; an executor runs them and yields every
-result as it completes; ``merge`` puts a batch's chunks back together in seed order.
+of ``sitl.batch.simulate`` on a chunk of seeds (a batch is cut only as far as the workers
+need, ``chunks_per_batch``, and the costliest go first, ``largest_first``); an executor
+runs them and yields every result as it completes; ``merge`` puts a batch's chunks back
+together in seed order.
 
 Results equal the serial run's bit for bit because every run depends on its seed alone
 (``sitl.batch``: start positions, wander and white noise come from per-seed streams,
@@ -78,6 +80,25 @@ def plan(
             chunk = tuple(int(s) for s in seeds[bounds[p] : bounds[p + 1]])
             tasks.append(Task(batch=b, part=p, method=method, n=n, seeds=chunk))
     return tasks
+
+
+def chunks_per_batch(slots: int, batches: int) -> int:
+    """How many chunks each batch is cut into so that all ``slots`` workers have work:
+    one (the batch whole) when there are at least as many batches as workers. A chunk
+    vectorises over fewer runs, and every step of ``simulate`` has a fixed cost, so a
+    split batch costs more in all than the whole one (docs/benchmarks.md, "Parallel
+    sweeps"): split only what the workers need."""
+    if slots < 1 or batches < 1:
+        raise ConfigError("slots", (slots, batches), "need at least one worker and one batch")
+    return max(1, -(-slots // batches))
+
+
+def largest_first(tasks: Sequence[Task]) -> list[Task]:
+    """The tasks in the order to hand them out: the costliest first (runs x N^2, the
+    pairwise terms), so that the last ones to finish are short and no worker waits long
+    for another at the end; equal costs keep the serial order. Results are still put
+    back in the serial order (``nf-sitl sweep`` emits a batch once all before it are in)."""
+    return sorted(tasks, key=lambda t: -len(t.seeds) * t.n * t.n)
 
 
 def run_task(

@@ -107,7 +107,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="RUNS",
-        help="seeds per task (default: every batch split once per worker)",
+        help="seeds per task (default: batches whole when there are at least as many as "
+        "workers, else each cut so that every worker has one part; a whole batch "
+        "vectorises over more runs)",
     )
     tracking.add_arguments(p)
 
@@ -263,8 +265,12 @@ def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     with _progress(show) as bar:
         execute, slots, client = _executor(args, bar, bars)
         try:
-            chunks = slots if args.chunk is None else math.ceil(len(seeds) / args.chunk)
-            tasks = parallel.plan(methods, counts, seeds, chunks)
+            chunks = (
+                parallel.chunks_per_batch(slots, len(batches))
+                if args.chunk is None
+                else math.ceil(len(seeds) / args.chunk)
+            )
+            tasks = parallel.largest_first(parallel.plan(methods, counts, seeds, chunks))
             per_batch = {b: [t for t in tasks if t.batch == b] for b in range(len(batches))}
             if bar is not None:
                 for b, (method, n) in enumerate(batches):

@@ -77,6 +77,12 @@ class NFField:
     goal_distance_m: Array
 
 
+#: ``x.sum(axis=...)`` is this reduction behind a Python wrapper; called directly, the
+#: same numbers without the wrapper's cost, which counts on arrays of a few elements
+#: (every guidance step of the bridge and of every batch step).
+_sum = np.add.reduce
+
+
 def _exclusive_product(c: Array) -> Array:
     """prod_{l != j} c_l along the last axis, without dividing (c may be 0)."""
     ones = np.ones_like(c[..., :1])
@@ -106,7 +112,7 @@ def field(
     team = valid if spacing is None else valid & spacing
     b2 = cfg.radius_m
     d_t = own_ne_m - target_ne_m
-    r2 = (d_t**2).sum(axis=-1)
+    r2 = _sum(d_t**2, axis=-1)
     rho = (r2 - b2**2) / b2**2
     gamma = rho**2
     grad_gamma = (4.0 * rho / b2**2)[..., None] * d_t
@@ -114,7 +120,7 @@ def field(
     hinge2 = np.zeros_like(r2)
 
     diff = own_ne_m[..., None, :] - others_ne_m  # q_i - q_j, (..., M, 2)
-    dist2 = (diff**2).sum(axis=-1)
+    dist2 = _sum(diff**2, axis=-1)
 
     if n_team >= 2 and cfg.kappa > 0.0:
         dn = slot_chord_m(n_team, b2)
@@ -129,12 +135,12 @@ def field(
             p, eps = cfg.spacing_power, cfg.spacing_eps(n_team)
             s, ds_du = u**p + eps * u**2, p * u ** (p - 1) + 2.0 * eps * u
             h = np.where(team, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
-        gamma = gamma + cfg.kappa * s.sum(axis=-1)
+        gamma = gamma + cfg.kappa * _sum(s, axis=-1)
         # du/dq_i = -2 (q_i - q_j) / d_N^2
-        grad_gamma = grad_gamma + cfg.kappa * ((ds_du * (-2.0 / dn2))[..., None] * diff).sum(
-            axis=-2
+        grad_gamma = grad_gamma + cfg.kappa * _sum(
+            (ds_du * (-2.0 / dn2))[..., None] * diff, axis=-2
         )
-        hinge2 = cfg.kappa * (h**2).sum(axis=-1)
+        hinge2 = cfg.kappa * _sum(h**2, axis=-1)
 
     delta2 = cfg.collision_radius_m**2
     span2 = cfg.sensing_radius_m**2 - delta2
@@ -143,8 +149,8 @@ def field(
     # One-sided derivative 3 at t <= 0 so a vehicle inside the collision region is
     # still pushed out rather than left with a zero gradient.
     dc_dt = np.where(valid & (t < 1.0), 3.0 * (1.0 - t) ** 2, 0.0)
-    obstacle = c.prod(axis=-1)
-    grad_obstacle = ((_exclusive_product(c) * dc_dt * (2.0 / span2))[..., None] * diff).sum(axis=-2)
+    obstacle = np.multiply.reduce(c, axis=-1)
+    grad_obstacle = _sum((_exclusive_product(c) * dc_dt * (2.0 / span2))[..., None] * diff, axis=-2)
 
     k = cfg.k
     denom = gamma**k + obstacle

@@ -37,6 +37,7 @@ Pure numpy, time passed in; shapes (..., 2) for one or many vehicles.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -52,11 +53,15 @@ Mask = NDArray[np.bool_]
 REVERSAL_DELTA_V_M_S = math.sqrt(3.0)
 
 
+#: ``x.sum(axis=...)`` without its Python wrapper (bridge.guidance.nf._sum).
+_sum = np.add.reduce
+
+
 def _norm(v: Array) -> Array:
     """|v| over the last axis, kept: what ``np.linalg.norm(v, axis=-1, keepdims=True)``
     computes for real arrays, to the bit, without its Python-level checks (this runs
     several times a step for every vehicle)."""
-    return np.sqrt((v * v).sum(axis=-1, keepdims=True))
+    return np.sqrt(_sum(v * v, axis=-1, keepdims=True))
 
 
 def tangential_gain(n_team: int) -> float:
@@ -99,11 +104,11 @@ def metric_velocity(
     goal_radial = g * (4.0 * rho / (b2 * b2)) * rel
     w = (b2 * b2 / 8.0) * (np.asarray(descent, dtype=np.float64) - goal_radial)
     w = w + g * (r - b2) * radial
-    w_r = (w * radial).sum(axis=-1, keepdims=True) * radial
+    w_r = _sum(w * radial, axis=-1, keepdims=True) * radial
     w = w_r + tangential_gain(n_team) * (w - w_r)
     e = _norm(w)
     # Rescale before squaring: components near 1e-160 (a pair at one point) underflow.
-    big = np.abs(w).max(axis=-1, keepdims=True)
+    big = np.maximum.reduce(np.abs(w), axis=-1, keepdims=True)
     unit = w / np.where(big > 0.0, big, 1.0)
     n = _norm(unit)
     unit = unit / np.where(n > 0.0, n, 1.0)
@@ -129,19 +134,28 @@ def limit_closing(
     """
     out = np.array(u, dtype=np.float64, copy=True)
     los = np.asarray(others_ne_m, dtype=np.float64) - np.asarray(own_ne_m)[..., None, :]
-    d = np.sqrt((los * los).sum(axis=-1))
+    d = np.sqrt(_sum(los * los, axis=-1))
     los = los / np.where(d > 0.0, d, 1.0)[..., None]
     ok = np.asarray(valid, dtype=bool) & (d > 0.0)
     # No limit (inf) towards an entry that is not a valid other: max(c - inf, 0) is 0.
     limit = np.where(ok, closing_speed_limit(d, cfg), np.inf)
-    for j in range(los.shape[-2]):
+    # |out| never grows below (each pass removes part of its component along one line of
+    # sight), so an other whose limit is above |u| for every vehicle cannot bind: its pass
+    # would subtract zero, and it is skipped. Most steps of a team near its slots skip
+    # every pass (the final scaling then changes nothing either).
+    speed = np.sqrt(_sum(out * out, axis=-1))
+    binds = limit <= (speed * (1.0 + 1e-9))[..., None]
+    passes = np.flatnonzero(binds.any(axis=tuple(range(binds.ndim - 1))))
+    if passes.size == 0:
+        return out
+    for j in passes:
         los_j = los[..., j, :]
-        excess = np.maximum((out * los_j).sum(axis=-1) - limit[..., j], 0.0)
+        excess = np.maximum(_sum(out * los_j, axis=-1) - limit[..., j], 0.0)
         out = out - excess[..., None] * los_j
-    closing = (out[..., None, :] * los).sum(axis=-1)
+    closing = _sum(out[..., None, :] * los, axis=-1)
     over = closing > limit
     ratio = np.where(over, limit / np.where(over, closing, 1.0), 1.0)
-    return np.asarray(out * ratio.min(axis=-1, initial=1.0)[..., None])
+    return np.asarray(out * np.minimum.reduce(ratio, axis=-1, initial=1.0)[..., None])
 
 
 def team_others(q_ne_m: Array) -> tuple[Array, Mask]:
@@ -149,7 +163,15 @@ def team_others(q_ne_m: Array) -> tuple[Array, Mask]:
     (..., N, N, 2)) and which of them are others ((N, N), False on the diagonal)."""
     n = q_ne_m.shape[-2]
     others = np.broadcast_to(q_ne_m[..., None, :, :], (*q_ne_m.shape[:-1], n, 2))
-    return np.asarray(others), ~np.eye(n, dtype=bool)
+    return np.asarray(others), _not_self(n)
+
+
+@functools.lru_cache(maxsize=64)
+def _not_self(n: int) -> Mask:
+    """~eye(n), read-only: shared by every call for a team of n."""
+    mask = ~np.eye(n, dtype=bool)
+    mask.flags.writeable = False
+    return mask
 
 
 def slew(previous: Array, desired: Array, dt_s: float, cfg: MissionConfig) -> Array:

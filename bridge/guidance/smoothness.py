@@ -161,36 +161,67 @@ class StreamingSmoothness:
 
     ``feed(vel)`` takes the velocities (R, N, 2) over the step that ends at sample k+1;
     ``finish`` gives each run's ``Smoothness``. Equal to ``smoothness`` on the same
-    samples (tested)."""
+    samples (tested). The steps are kept ``block`` at a time and evaluated together: the
+    same element-wise operations and last-axis reductions, and the running sum added in
+    the same order, so the same numbers as one evaluation a step, at a fraction of the
+    per-step Python cost (docs/benchmarks.md, "Per-step cost")."""
 
-    def __init__(self, runs: int, n: int, steps: int, dt_s: float) -> None:
+    def __init__(self, runs: int, n: int, steps: int, dt_s: float, block: int = 100) -> None:
         self.dt_s = dt_s
         self.lag = int(np.searchsorted(np.arange(steps + 2) * dt_s, REVERSAL_LAG_S - 1e-9))
-        size = max(self.lag, 1)
-        self._ring = np.zeros((size, runs, n, 2))
-        self._ring_speed = np.zeros((size, runs, n))
-        self._k = 0
+        # The last ``lag`` velocities and speeds fed, oldest first.
+        self._hist = np.zeros((0, runs, n, 2))
+        self._hist_speed = np.zeros((0, runs, n))
+        self._block = np.empty((block, runs, n, 2))
+        self._used = 0
+        self._k = 0  # steps fed, evaluated or not
         self.reversals = np.zeros(runs, dtype=np.int64)
         self.path_m = np.zeros((runs, steps + 1))
         self.speed = np.zeros((runs, steps + 1, n), dtype=np.float32)
 
     def feed(self, vel_ne_m_s: Array) -> None:
-        k = self._k
-        sp = np.hypot(vel_ne_m_s[..., 0], vel_ne_m_s[..., 1])
-        self.speed[:, k] = sp
-        self.path_m[:, k + 1] = self.path_m[:, k] + sp.sum(axis=1) * self.dt_s
-        self._count_pair(k, vel_ne_m_s, sp)
-        slot = k % self._ring.shape[0]
-        self._ring[slot] = vel_ne_m_s
-        self._ring_speed[slot] = sp
-        self._k = k + 1
+        self._block[self._used] = vel_ne_m_s
+        self._used += 1
+        self._k += 1
+        if self._used == self._block.shape[0]:
+            self._flush()
 
-    def _count_pair(self, k: int, vel: Array, sp: Array) -> None:
-        """Count the reversals between sample ``k``'s velocity and the one ``lag`` before:
+    def _flush(self) -> None:
+        m = self._used
+        if m == 0:
+            return
+        k0 = self._k - m
+        vel = self._block[:m]
+        sp = np.hypot(vel[..., 0], vel[..., 1])  # (m, R, N)
+        self.speed[:, k0 : k0 + m] = sp.transpose(1, 0, 2)
+        # path[k + 1] = path[k] + sum_i sp_i dt, one step after the other as before.
+        steps = np.add.reduce(sp, axis=2) * self.dt_s  # (m, R)
+        start = self.path_m[:, k0 : k0 + 1]
+        self.path_m[:, k0 : k0 + m + 1] = np.cumsum(
+            np.concatenate([start, steps.T], axis=1), axis=1
+        )
+        hist = np.concatenate([self._hist, vel])
+        hist_speed = np.concatenate([self._hist_speed, sp])
+        self._count_pairs(k0, hist, hist_speed, m)
+        keep = hist.shape[0] - min(self.lag, hist.shape[0])
+        self._hist, self._hist_speed = hist[keep:].copy(), hist_speed[keep:].copy()
+        self._used = 0
+
+    def _count_pairs(self, k0: int, hist: Array, hist_speed: Array, m: int) -> None:
+        """Count the reversals between each of the ``m`` newest velocities of ``hist``
+        (steps k0 .. k0 + m - 1) and the one ``lag`` steps before it, where there is one:
         both faster than 1 m/s and cos(angle) = a.b / (|a||b|) below cos 120 deg."""
-        if k >= self.lag > 0:
-            old, so = self._ring[k % self.lag], self._ring_speed[k % self.lag]
-            self.reversals += reversed_pairs(old, so, vel, sp).sum(axis=1)
+        lag = self.lag
+        if lag <= 0:
+            return
+        first = max(k0, lag)  # the first step with a velocity lag steps before it
+        if first >= k0 + m:
+            return
+        base = k0 - (hist.shape[0] - m)  # the step of hist[0]
+        new = slice(first - base, k0 + m - base)
+        old = slice(first - lag - base, k0 + m - lag - base)
+        pairs = reversed_pairs(hist[old], hist_speed[old], hist[new], hist_speed[new])
+        self.reversals += np.add.reduce(pairs, axis=(0, 2), dtype=np.int64)
 
     def finish(
         self,
@@ -205,9 +236,12 @@ class StreamingSmoothness:
 
         The last sample has no step after it: its velocity is the last step's, and the
         pair (T - 1 - lag, T - 1) is counted here, as ``reversals`` counts it."""
+        self._flush()
         if self._k >= self.lag > 0:
-            slot = (self._k - 1) % self.lag
-            self._count_pair(self._k, self._ring[slot].copy(), self._ring_speed[slot].copy())
+            # Sample k's velocity is the last step's: one more pair, (k - lag, k).
+            hist = np.concatenate([self._hist, self._hist[-1:]])
+            hist_speed = np.concatenate([self._hist_speed, self._hist_speed[-1:]])
+            self._count_pairs(self._k, hist, hist_speed, 1)
         out = []
         for r, tc in enumerate(t_conv_s):
             end = self._k if tc is None else int(np.searchsorted(t_s, tc, side="right")) - 1

@@ -9,6 +9,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from bridge.errors import ConfigError
 from bridge.guidance import MissionConfig
 from sitl import cli, parallel, sweep
 from sitl.batch import simulate
@@ -58,6 +59,18 @@ def test_plan_splits_every_batch_in_seed_order_and_never_splits_when_told() -> N
     assert [(t.method, t.n) for t in tasks[::3]] == [("nf", 3), ("nf", 5), ("fim", 3), ("fim", 5)]
     whole = parallel.plan(["nf"], [3], list(range(7)), chunks=3, split=False)
     assert [t.seeds for t in whole] == [tuple(range(7))]
+
+
+def test_batches_are_cut_only_as_far_as_the_workers_need_and_the_costliest_go_first() -> None:
+    assert parallel.chunks_per_batch(1, 1) == 1
+    assert parallel.chunks_per_batch(2, 1) == 2  # one batch: one half per worker
+    assert parallel.chunks_per_batch(2, 8) == 1  # a table sweep: every batch whole
+    assert parallel.chunks_per_batch(8, 3) == 3
+    with pytest.raises(ConfigError):
+        parallel.chunks_per_batch(0, 3)
+    tasks = parallel.plan(["nf", "fim"], [3, 8, 5], list(range(4)), chunks=1)
+    order = [(t.method, t.n) for t in parallel.largest_first(tasks)]
+    assert order == [("nf", 8), ("fim", 8), ("nf", 5), ("fim", 5), ("nf", 3), ("fim", 3)]
 
 
 @pytest.mark.parametrize(("dynamics", "methods"), [("integrator", "nf,fim"), ("px4-sih", "nf")])
