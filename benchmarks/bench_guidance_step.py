@@ -1,6 +1,7 @@
 """Benchmark: the cost of one guidance step against team size N.
 
     .venv/bin/python benchmarks/bench_guidance_step.py [--sizes 2,4,8,16,32,64] [--repeat 2000]
+        [--chunk-runs 1,10,50,100]
 
 Two figures per N:
 
@@ -9,6 +10,11 @@ Two figures per N:
   ``--repeat`` calls (the minimum is the least disturbed by other work on the machine);
 - the batch simulator (``sitl.batch.simulate``, 100 runs, 60 s at dt 0.05), in
   microseconds per vehicle-step, wall time over runs x N x steps.
+
+Then, for N = 8 (``--chunk-runs``): the CPU time of one batch step against the number of
+runs it carries (best of two 60 s batches each), the fixed cost per step and the cost per
+run that a line through the smallest and the largest gives, and what a chunk of half the
+runs costs against the whole: the ceiling of a 2-worker split of one batch.
 
 The radius grows with N so that every team fits (slot chord >= 3 delta_1): 50 m up to
 N = 10, 2.4 N m above. Starts are the sweep's seeded starts. An empty Python loop of the
@@ -62,6 +68,17 @@ def batch_us_per_vehicle_step(n: int, runs: int, duration_s: float, dt_s: float)
     return wall / (runs * n * round(duration_s / dt_s)) * 1e6
 
 
+def batch_step_us(n: int, runs: int, duration_s: float, dt_s: float) -> float:
+    """CPU microseconds per step of one ``runs``-run batch, best of two."""
+    cfg = mission_for(n)
+    best = math.inf
+    for _ in range(2):
+        t0 = time.process_time()
+        simulate("nf", n, range(runs), cfg, duration_s, dt_s)
+        best = min(best, time.process_time() - t0)
+    return best / round(duration_s / dt_s) * 1e6
+
+
 def empty_loop_us(repeat: int) -> float:
     best = math.inf
     for _ in range(5):
@@ -79,6 +96,8 @@ def main() -> None:
     p.add_argument("--runs", type=int, default=100, help="batch runs per N")
     p.add_argument("--duration", type=float, default=60.0, help="batch simulated seconds")
     p.add_argument("--dt", type=float, default=0.05, help="batch step, s")
+    p.add_argument("--chunk-runs", default="1,10,50,100",
+                   help="runs per batch for the per-step cost at N = 8; '' skips it")  # fmt: skip
     args = p.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     if any(n < 2 for n in sizes):
@@ -106,6 +125,21 @@ def main() -> None:
             f"{n:>4} {mission_for(n).radius_m:>9.1f} {call:>18.1f} {call / (n - 1):>17.2f} "
             f"{batch:>22.3f}"
         )
+    if args.chunk_runs:
+        counts = sorted(int(r) for r in args.chunk_runs.split(","))
+        per = {r: batch_step_us(8, r, args.duration, args.dt) for r in counts}
+        print(
+            "N = 8, CPU per batch step: "
+            + ", ".join(f"{r} runs {us:.0f} us" for r, us in per.items())
+        )
+        lo, hi = counts[0], counts[-1]
+        if hi > lo:
+            c = (per[hi] - per[lo]) / (hi - lo)
+            print(f"  fixed per step {per[lo] - c * lo:.0f} us, per run {c:.1f} us")
+        if hi // 2 in per:
+            half, whole = per[hi // 2], per[hi]
+            print(f"  {hi // 2} runs cost {half / whole:.2f} of {hi}: a 2-worker split of "
+                  f"one batch gives at most {whole / half:.2f}x")  # fmt: skip
     load1 = os.getloadavg()
     print(f"load avg at end {load1[0]:.2f} / {load1[1]:.2f} / {load1[2]:.2f}")
 

@@ -32,11 +32,16 @@ def sweep_s(executor: parallel.Executor, seeds: range, n: int, chunks: int, p: o
 
 
 def table_s(
-    executor: parallel.Executor, sizes: list[int], runs: int, slots: int, p: object
+    executor: parallel.Executor,
+    sizes: list[int],
+    runs: int,
+    slots: int,
+    p: object,
+    cut: int | None = None,
 ) -> float:
     """A sweep over several team sizes, planned as ``nf-sitl sweep`` plans it."""
     assert isinstance(p, parallel.SweepParams)
-    chunks = parallel.chunks_per_batch(slots, len(sizes))
+    chunks = parallel.chunks_per_batch(slots, len(sizes)) if cut is None else cut
     tasks = parallel.largest_first(parallel.plan(["nf"], sizes, list(range(runs)), chunks))
     t0 = time.perf_counter()
     for _ in executor(tasks, p):
@@ -97,6 +102,11 @@ def main() -> None:
             f"table sweep, N = {args.table}, {args.runs} runs each (every batch whole): "
             f"1 worker {one:.1f} s, 2 workers {two:.1f} s: {one / two:.2f}x the throughput "
             "(target >= 1.8x)"
+        )
+        halves = table_s(parallel.local(2), sizes, args.runs, 2, params, cut=2)
+        print(
+            f"the same on 2 workers with every batch cut in two: {halves:.1f} s "
+            f"({one / halves:.2f}x the throughput of 1 worker)"
         )
 
     each = args.big_runs // args.sweeps

@@ -381,6 +381,35 @@ class ArduPilotCopter(Autopilot):
     takeoff_alt_param: str | None = None  # NAV_TAKEOFF param7 carries the altitude
     speed_limit_param: str = "WPNAV_SPEED"
     sysid_param: str = "MAV_SYSID"
+    # Measured on ArduCopter 4.7 SITL's TCP link (5760 + 10 i), about 100 messages/s, of
+    # which the bridge reads GLOBAL_POSITION_INT, EKF_STATUS_REPORT, SYSTEM_TIME,
+    # HEARTBEAT and the replies: the rest, its SRx stream groups' defaults, goes. Over TCP
+    # every byte must be parsed to find the frames, so nothing else keeps it from our
+    # decoder. Kept besides: SYS_STATUS, EXTENDED_SYS_STATE (asked at 2 Hz).
+    unused_streams: tuple[tuple[str, int], ...] = (
+        ("ATTITUDE", 30),  # 10 Hz
+        ("VFR_HUD", 74),  # 10 Hz
+        ("SIMSTATE", 164),  # 10 Hz
+        ("AHRS2", 178),  # 10 Hz
+        ("ESC_TELEMETRY_1_TO_4", 11030),  # 10 Hz
+        ("AHRS", 163),  # 2 Hz, and so on
+        ("POWER_STATUS", 125),
+        ("MEMINFO", 152),
+        ("NAV_CONTROLLER_OUTPUT", 62),
+        ("MISSION_CURRENT", 42),
+        ("SERVO_OUTPUT_RAW", 36),
+        ("RC_CHANNELS", 65),
+        ("RAW_IMU", 27),
+        ("SCALED_IMU2", 116),
+        ("SCALED_IMU3", 129),
+        ("SCALED_PRESSURE", 29),
+        ("SCALED_PRESSURE2", 137),
+        ("GPS_RAW_INT", 24),
+        ("TERRAIN_REPORT", 136),
+        ("VIBRATION", 241),
+        ("BATTERY_STATUS", 147),
+        ("WIND", 168),
+    )
 
     def set_mode_params(self, mode: str) -> tuple[float, float, float, float, float, float, float]:
         word = self.custom_mode(mode)

@@ -93,7 +93,8 @@ def test_px4_sequence_streams_before_offboard_then_arms_and_climbs() -> None:
     assert 33 in intervals and s.sent[0].params[1] == 100_000  # GLOBAL_POSITION_INT at 10 Hz
     # PX4's busy unasked streams (ATTITUDE 116 Hz, HIGHRES_IMU ...) and LOCAL_POSITION_NED off.
     off = {c.params[0] for c in s.sent if c.params[1] == -1}
-    assert off == {32, *(msgid for _, msgid in PX4.unused_streams)} and 33 not in off
+    assert off == {32, *(msgid for _, msgid in PX4.unused_streams)}
+    assert off.isdisjoint({0, 2, 33, 77, 85, 253})  # what is read, and the latency check's
     s.obs = replace(s.obs, position_at_s=s.t + 0.1, rel_alt_m=0.0)
     s.step()
     assert s.m.phase is Phase.PRESTREAM
@@ -202,6 +203,10 @@ def test_ardupilot_waits_for_ekf_then_guided_arm_takeoff() -> None:
     s = Sim(AP.mav_autopilot)
     s.run_streams()
     assert 193 in [c.params[0] for c in s.sent]  # EKF_STATUS_REPORT asked for
+    # Its SRx groups' streams that nothing reads are off; what is read is never turned off.
+    off = {c.params[0] for c in s.sent if c.params[1] == -1}
+    assert off == {32, *(msgid for _, msgid in AP.unused_streams)}
+    assert off.isdisjoint({0, 2, 33, 77, 193, 253})  # HEARTBEAT ... STATUSTEXT
     s.obs = replace(s.obs, position_at_s=s.t + 0.1, rel_alt_m=0.0, ekf_flags=0)
     s.step()
     assert s.m.phase is Phase.WAIT_EKF
