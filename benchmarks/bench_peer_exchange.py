@@ -1,6 +1,6 @@
 """Benchmark: what the peer exchange costs one bridge, against team size N.
 
-    .venv/bin/python benchmarks/bench_peer_exchange.py [--sizes 8,32,64] [--window 10]
+    .venv/bin/python benchmarks/bench_peer_exchange.py [--sizes 8,32,64] [--window 10] [--arrival]
 
 Set-up, per N: this process is one bridge's peer path, the real one: a
 :class:`bridge.daemon.Daemon` whose mission frame is set from one own fix, its
@@ -45,10 +45,19 @@ LAT, LON = 47.397742, 8.545594
 STEP_HZ = 10.0
 
 SENDER = r"""
-import socket, sys, time
+import math, socket, sys, time
+import pymap3d
 from bridge.mavlink.codec import MavlinkCodec
-port, peers, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+port, peers = int(sys.argv[1]), int(sys.argv[2])
+seconds, radius = float(sys.argv[3]), float(sys.argv[4])
 codecs = [MavlinkCodec(10 + i, 191) for i in range(peers)]
+# The team in its slots on the circle about the target; the measuring bridge is slot 0.
+fixes = []
+for i in range(peers):
+    b = 2.0 * math.pi * (i + 1) / (peers + 1)
+    lat, lon, _ = pymap3d.ned2geodetic(radius * math.cos(b), radius * math.sin(b), 0.0,
+                                       47.397742, 8.545594, 0.0)
+    fixes.append((int(lat * 1e7), int(lon * 1e7)))
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 period = 0.1 / peers  # N - 1 reports evenly over each 100 ms
 t0 = time.monotonic(); k = 0
@@ -56,7 +65,7 @@ while time.monotonic() - t0 < seconds:
     i = k % peers
     tb = int((time.monotonic() - t0) * 1000) + 1
     m = codecs[i].mav.global_position_int_encode(
-        tb, int(47.397742e7) + 100 * i, int(8.545594e7), 520000, 20000, 100, 50, 0, 0)
+        tb, fixes[i][0], fixes[i][1], 520000, 20000, 10, 5, 0, 0)
     sock.sendto(codecs[i].encode(m), ("127.0.0.1", port))
     k += 1
     delay = t0 + k * period - time.monotonic()
@@ -65,23 +74,33 @@ while time.monotonic() - t0 < seconds:
 """
 
 
-def _daemon() -> Daemon:
+def radius_for(n: int) -> float:
+    """The mission radius of a team of n: 50 m, or 2.4 n m once the slots need more
+    (3 delta_1 between neighbours, as benchmarks/bench_guidance_step.py)."""
+    return max(50.0, 2.4 * n)
+
+
+def _daemon(n: int) -> Daemon:
+    radius = radius_for(n)
     args = build_parser().parse_args(
         ["--connect", "udpin:127.0.0.1:0", "--target", f"{LAT},{LON}",
-         "--peer-listen", "127.0.0.1:0"]
+         "--peer-listen", "127.0.0.1:0", "--radius", str(radius)]
     )  # fmt: skip
     d = Daemon(config_from_args(args))
     c = MavlinkCodec(1, 1)
     d.path.on_link_data(c.encode(c.mav.heartbeat_encode(2, 12, 157, 393216, 4)), ("x", 1))
-    lat, lon = int(LAT * 1e7), int(LON * 1e7)
+    # The own vehicle at slot 0 on the circle, radius north of the target.
+    lat, lon = int((LAT + radius / 111_132.0) * 1e7), int(LON * 1e7)
     fix = c.mav.global_position_int_encode(1, lat, lon, 520_000, 20_000, 0, 0, 0, 0)
     d.path.on_link_data(c.encode(fix), ("x", 1))
     assert d.path.frame is not None
     return d
 
 
-async def _measure(peers: int, mode: str, window_s: float) -> dict[str, Any]:
-    d = _daemon()
+async def _measure(
+    peers: int, mode: str, window_s: float, far: bool = True, n: int = 8
+) -> dict[str, Any]:
+    d = _daemon(n)
     path = d.path
     await path.exchange.start()
     port = path.exchange.listen_port
@@ -94,7 +113,15 @@ async def _measure(peers: int, mode: str, window_s: float) -> dict[str, Any]:
     sender = None
     if peers:
         sender = subprocess.Popen(
-            [sys.executable, "-c", SENDER, str(port), str(peers), str(window_s + 3.0)]
+            [
+                sys.executable,
+                "-c",
+                SENDER,
+                str(port),
+                str(peers),
+                str(window_s + 3.0),
+                str(radius_for(n)),
+            ]
         )
     me = psutil.Process()
     try:
@@ -106,15 +133,18 @@ async def _measure(peers: int, mode: str, window_s: float) -> dict[str, Any]:
                 path.exchange.drain()
                 path.peers.expire(now)
                 path.peers.positions_ne_m(now)
+                if far:
+                    path._read_far_peers(now)
                 nxt += 1.0 / STEP_HZ
                 await asyncio.sleep(max(0.0, nxt - time.monotonic()))
 
         await steps(time.monotonic() + 1.5)  # every peer heard, the socket in use
-        received0 = path.exchange.received
+        received0, skipped0 = path.exchange.received, path.exchange.skipped
         cpu0, ctx0, w0 = time.process_time(), me.num_ctx_switches().voluntary, time.monotonic()
         await steps(w0 + window_s)
         cpu1, ctx1, w1 = time.process_time(), me.num_ctx_switches().voluntary, time.monotonic()
         received = path.exchange.received - received0
+        skipped = path.exchange.skipped - skipped0
     finally:
         if mode == "arrival":
             loop.remove_reader(sock.fileno())
@@ -128,7 +158,9 @@ async def _measure(peers: int, mode: str, window_s: float) -> dict[str, Any]:
         "peers": peers,
         "mode": mode,
         "team_heard": len(path.peers),
-        "reports_per_s": received / wall,
+        "far": far,
+        "reports_per_s": (received + skipped) / wall,
+        "decoded_per_s": received / wall,
         "pct_core": 100.0 * cpu / wall,
         "wakeups_per_s": (ctx1 - ctx0) / wall,
     }
@@ -140,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--sizes", default="8,32,64", help="team sizes N (default 8,32,64)")
     p.add_argument("--window", type=float, default=10.0, help="wall s measured per case")
+    p.add_argument("--arrival", action="store_true",
+                   help="also the earlier way of reading, each report as it comes")  # fmt: skip
     args = p.parse_args(argv)
     sizes = [int(x) for x in args.sizes.split(",")]
     print(
@@ -148,23 +182,25 @@ def main(argv: list[str] | None = None) -> int:
         f"{os.cpu_count()} cpus, load {os.getloadavg()[0]:.2f}"
     )
     rows = []
-    for mode in ("step", "arrival"):
-        base = asyncio.run(_measure(0, mode, args.window))
+    cases = [("step", True), ("step", False)] + ([("arrival", False)] if args.arrival else [])
+    for mode, far in cases:
+        base = asyncio.run(_measure(0, mode, args.window, far))
         rows.append(base)
+        label = f"{mode}{', far peers read at 2 Hz' if far else ', every report read'}"
         print(
-            f"{mode:8s} N=  1 baseline: {base['pct_core']:.2f} % of a core, "
+            f"{label}: N=  1 baseline: {base['pct_core']:.2f} % of a core, "
             f"{base['wakeups_per_s']:.0f} wake-ups/s"
         )
         for n in sizes:
-            r = asyncio.run(_measure(n - 1, mode, args.window))
+            r = asyncio.run(_measure(n - 1, mode, args.window, far, n))
             extra = r["pct_core"] - base["pct_core"]
             r["n"] = n
             r["cost_pct_core"] = extra
             r["us_per_report"] = 1e4 * extra / r["reports_per_s"] if r["reports_per_s"] else None
             rows.append(r)
             print(
-                f"{mode:8s} N={n:3d}: {r['reports_per_s']:6.0f} reports/s "
-                f"(team heard {r['team_heard'] + 1}), "
+                f"  N={n:3d} (radius {radius_for(n):g} m): {r['reports_per_s']:6.0f} reports/s, "
+                f"{r['decoded_per_s']:6.0f} decoded (team heard {r['team_heard'] + 1}), "
                 f"{r['pct_core']:.2f} % of a core, peer exchange {extra:.2f} % = "
                 f"{r['us_per_report']:.1f} us a report, {r['wakeups_per_s']:.0f} wake-ups/s"
             )

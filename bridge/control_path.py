@@ -35,6 +35,7 @@ from bridge.config import BridgeConfig
 from bridge.drift import PositionRate
 from bridge.frames import MissionFrame
 from bridge.guidance import NFStep
+from bridge.guidance.shaping import reach_m
 from bridge.mavlink.autopilots import MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW
 from bridge.mavlink.codec import MavlinkCodec
 from bridge.mavlink.dispatch import Dispatcher
@@ -50,6 +51,11 @@ from bridge.stalls import StallGuard
 from bridge.tracking_io import TrackingShell
 
 Setpoint = tuple[NDArray[np.float64], float]  # velocity NED (m/s), yaw (rad)
+
+
+#: How often a far peer's report is read (simulation seconds; at most a quarter of the
+#: peer timeout, so that a far peer is never forgotten for it).
+FAR_PEER_EVERY_S = 0.5
 
 
 class ControlPath:
@@ -268,6 +274,7 @@ class ControlPath:
         sp = self.compute(now)
         if sp is not None:
             self.send_setpoint(now, *sp)
+        self._read_far_peers(now)
         if now >= self.tick_due_at_s - self._tick_early_s:
             self.wake.set()  # the tick's work in this wake-up, not in one of its own
 
@@ -308,6 +315,22 @@ class ControlPath:
             obstacles_ne_m=obstacles, obstacle_ids=obstacle_ids,
         )  # fmt: skip
         return sp.vel_ned_m_s, sp.yaw_rad
+
+    def _read_far_peers(self, now: float) -> None:
+        """Peers beyond the law's reach (``shaping.reach_m``) with a margin for what they
+        and we can fly until their next report is read: of those, one report in
+        ``FAR_PEER_EVERY_S`` is decoded (``PeerExchange.read_far_peers``). In a team of 64
+        on its circle most peers are that far, and decoding their reports was most of a
+        bridge's cost (docs/benchmarks.md, "Far peers")."""
+        own = self.state.own_ne_m
+        every_s = min(FAR_PEER_EVERY_S, self.cfg.peer_timeout_s / 4.0)
+        far: list[int] = []
+        if own is not None:
+            m = self.cfg.mission
+            # Two reports may go missing: 2 x every_s at up to v_max each way, and delta_1.
+            margin = 4.0 * m.max_speed_m_s * every_s + m.collision_radius_m
+            far = self.peers.beyond(own, reach_m(len(self.peers) + 1, m) + margin, now)
+        self.exchange.read_far_peers(far, every_s / self.time_rate())
 
     def _guidance_target(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Where guidance puts the circle, and the target velocity to add to the command:

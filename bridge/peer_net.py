@@ -24,15 +24,16 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import socket
 import struct
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Any
 
 from bridge.config import HostPort
-from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.codec import MAVLINK2_MAGIC, MavlinkCodec
 from bridge.mavlink.link import LinkError
 from bridge.mavlink.signing import LinkSigning
 
@@ -41,6 +42,8 @@ log = logging.getLogger(__name__)
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 
 
+#: GLOBAL_POSITION_INT's id (33) as the 3 bytes of a MAVLink 2 header
+_GPI_MSGID = bytes((33, 0, 0))
 #: at most this many datagrams per socket in one drain: a flood cannot hold the loop
 DRAIN_MAX = 4096
 #: the receive buffer asked for: 100 ms of a 250-vehicle team's reports at 10 Hz
@@ -67,8 +70,10 @@ class PeerExchange:
         label: str = "",
         on_range: Callable[[Any], None] | None = None,
         signing: LinkSigning | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.signing = signing
+        self._clock = clock  # wall seconds: when a far peer's report is due
         self._on_peer = on_peer
         self._on_range = on_range
         self._listen = listen
@@ -84,6 +89,10 @@ class PeerExchange:
         self.sent = 0
         self.send_errors = 0
         self.received = 0
+        self.skipped = 0  # far peers' position reports left undecoded
+        self._far: frozenset[int] = frozenset()
+        self._far_every_s = 0.0
+        self._far_next: dict[int, float] = {}
 
     async def start(self) -> None:
         try:
@@ -119,8 +128,40 @@ class PeerExchange:
                     log.debug("peer udp: %s", exc)
                     continue
                 n += 1
+                if self._far and self._skip(data):
+                    continue
                 self._received(data, (str(addr[0]), int(addr[1])), _age_s(anc))
         return n
+
+    def read_far_peers(self, sysids: Collection[int], every_wall_s: float) -> None:
+        """Of the peers ``sysids``, decode one position report each ``every_wall_s`` and
+        drop the others by their header: peers beyond the law's reach (the daemon says
+        which, ``bridge.guidance.shaping.reach_m``), whose reports only keep them counted
+        and tell when they come near. Every other message is read as before."""
+        self._far = frozenset(sysids)
+        self._far_every_s = every_wall_s
+
+    @property
+    def far_peers(self) -> frozenset[int]:
+        """The peers read once in a while (``read_far_peers``)."""
+        return self._far
+
+    def _skip(self, data: bytes) -> bool:
+        """Whether ``data`` is one far peer's position report, due for nothing yet."""
+        n = len(data)
+        if n < 12 or data[0] != MAVLINK2_MAGIC or data[7:10] != _GPI_MSGID:
+            return False
+        if n != 12 + data[1] + (13 if data[2] & 0x01 else 0):
+            return False  # not exactly one frame: read it whole
+        sysid = data[5]
+        if sysid not in self._far:
+            return False
+        t = self._clock()
+        if t < self._far_next.get(sysid, -math.inf):
+            self.skipped += 1
+            return True
+        self._far_next[sysid] = t + self._far_every_s
+        return False
 
     def set_identity(self, vehicle_sysid: int) -> None:
         self._tx = MavlinkCodec(vehicle_sysid, MAV_COMP_ID_ONBOARD_COMPUTER)

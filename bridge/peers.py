@@ -137,6 +137,15 @@ class PeerTable:
         vel = np.stack([p.vel_ned_m_s[:2] for p in members]).astype(np.float64)
         return np.asarray(q + vel * age[:, None])
 
+    def beyond(self, own_ne_m: NDArray[np.float64], distance_m: float, now_s: float) -> list[int]:
+        """The members farther than ``distance_m`` from ``own_ne_m``, where they are now
+        (``positions_ne_m(now_s)``), by system id."""
+        members = self.members()
+        if not members or not math.isfinite(distance_m):
+            return []
+        d = np.hypot(*(self.positions_ne_m(now_s) - own_ne_m).T)
+        return [p.sysid for p, di in zip(members, d, strict=True) if di > distance_m]
+
     def obstacles(self, now_s: float | None = None) -> tuple[NDArray[np.float64], list[int]]:
         """The points to avoid the lost peers at, shape (K, 2), and whose each is, by
         system id. Without ``now_s``, each peer's last report. With it, the path the peer

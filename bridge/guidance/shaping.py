@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from bridge.guidance.config import MissionConfig, slot_angle_rad
+from bridge.guidance.config import MissionConfig, slot_angle_rad, slot_chord_m
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -120,6 +120,21 @@ def closing_speed_limit(distance_m: Array, cfg: MissionConfig) -> Array:
     a, tau_r = cfg.accel_m_s2, cfg.response_s
     room = np.maximum(np.asarray(distance_m, dtype=np.float64) - cfg.collision_radius_m, 0.0)
     return np.asarray(a * (np.sqrt(tau_r * tau_r + room / a) - tau_r))
+
+
+def reach_m(n_team: int, cfg: MissionConfig) -> float:
+    """How far another vehicle can be and still change this one's command: the largest of
+    R_s (the obstacle term is 1 beyond it), the slot chord d_N (the spacing term is 0
+    beyond it) and the distance where the closing-speed limit reaches v_max (beyond it no
+    command can exceed it: d = delta_1 + v^2 / a + 2 v tau_r, from v_c(d) = v). A peer
+    farther than this plays no part in the step but for being counted in N. Unbounded for
+    a team of two, whose spacing term pulls the pair towards d_N from any distance."""
+    if n_team == 2:
+        return math.inf
+    v, a = cfg.max_speed_m_s, cfg.accel_m_s2
+    closing = cfg.collision_radius_m + v * v / a + 2.0 * v * cfg.response_s
+    chord = slot_chord_m(n_team, cfg.radius_m) if n_team >= 3 else 0.0
+    return max(cfg.sensing_radius_m, chord, closing)
 
 
 def limit_closing(

@@ -15,6 +15,7 @@ from bridge.cli import build_parser, config_from_args
 from bridge.config import HostPort
 from bridge.daemon import Daemon
 from bridge.mavlink.codec import MavlinkCodec
+from bridge.mavlink.ranges import encode_report
 from bridge.peer_net import PeerExchange
 
 LAT, LON = 47.397742, 8.545594
@@ -144,3 +145,79 @@ def test_a_report_read_late_is_carried_forward_from_its_arrival() -> None:
     heard_ago_s = 104.0 - peer.heard_at_s
     assert 3.5 <= heard_ago_s <= 10.0, heard_ago_s  # 0.4 s of wall = 4 s simulated
     np.testing.assert_allclose(peer.ne_m, [0.0, 0.0], atol=1e-6)
+
+
+def test_a_far_peer_is_read_once_in_a_while_and_everything_else_always() -> None:
+    """Of a far peer's position reports one in ``every`` is decoded, dropped by its header
+    otherwise; a near peer's, and any other message of the far one, are all read."""
+    clock = [0.0]
+    heard, ranges = Heard(), []
+
+    async def main() -> None:
+        rx = PeerExchange(heard, HostPort("127.0.0.1", 0), (), on_range=ranges.append,
+                          clock=lambda: clock[0])  # fmt: skip
+        await rx.start()
+        assert rx.listen_port is not None
+        far, near = (
+            PeerExchange(Heard(), None, (HostPort("127.0.0.1", rx.listen_port),)) for _ in range(2)
+        )
+        await far.start()
+        await near.start()
+        far.set_identity(7)
+        near.set_identity(8)
+        rx.read_far_peers({7}, 0.25)
+        assert rx.far_peers == {7}
+        try:
+            for k in range(20):  # 1.25 s in steps of 1/16 s
+                _gpi(far, 1000 + k)
+                _gpi(near, 1000 + k)
+                if k == 3:
+                    far.send_message(lambda mav: encode_report(mav, 1, 42.0, 1.0, (0, 0, -20)))
+                want, got = 3 if k == 3 else 2, 0
+                deadline = time.monotonic() + 2.0
+                while got < want and time.monotonic() < deadline:
+                    got += rx.drain()
+                    await asyncio.sleep(0)
+                assert got == want
+                clock[0] += 0.0625
+        finally:
+            for p in (rx, far, near):
+                await p.close()
+        assert rx.skipped == 15
+
+    asyncio.run(main())
+    by_sysid = {s: [t for sid, t, _ in heard.peers if sid == s] for s in (7, 8)}
+    assert by_sysid[7] == [1000, 1004, 1008, 1012, 1016]  # at 0, 0.25, ... 1.0 s
+    assert by_sysid[8] == list(range(1000, 1020))
+    assert len(ranges) == 1  # never dropped: only position reports are
+
+
+def test_the_daemon_reads_the_peers_beyond_the_laws_reach_less_often() -> None:
+    """Each step names the peers farther than the law's reach plus what two missed
+    reports could close (``ControlPath._read_far_peers``): here 58.8 + 15 m for a team
+    of five about a 50 m circle; the others, and the two nearest, are read in full."""
+    import pymap3d
+
+    args = build_parser().parse_args(
+        ["--connect", "udpin:127.0.0.1:0", "--target", f"{LAT},{LON}",
+         "--peer-listen", "127.0.0.1:0"]
+    )  # fmt: skip
+    d = Daemon(config_from_args(args))
+    path = d.path
+    c = MavlinkCodec(1, 1)
+    path.on_link_data(c.encode(c.mav.heartbeat_encode(2, 12, 157, 393216, 4)), ("127.0.0.1", 1))
+    fix = c.mav.global_position_int_encode(
+        1000, int(LAT * 1e7), int(LON * 1e7), 520_000, 20_000, 0, 0, 0, 0
+    )
+    path.on_link_data(c.encode(fix), ("127.0.0.1", 1))
+    for sysid, north in ((11, 30.0), (12, 70.0), (13, 76.0), (14, 200.0)):
+        lat, lon, _ = pymap3d.ned2geodetic(north, 0.0, 0.0, LAT, LON, 0.0)
+        peer = MavlinkCodec(sysid, 191)
+        report = peer.mav.global_position_int_encode(
+            1000, int(lat * 1e7), int(lon * 1e7), 520_000, 20_000, 0, 0, 0, 0
+        )
+        (msg,) = MavlinkCodec(255, 0).parse_buffer(peer.encode(report))
+        path.on_peer(msg)
+    assert len(path.peers) == 4
+    path._read_far_peers(path.now())
+    assert path.exchange.far_peers == {13, 14}

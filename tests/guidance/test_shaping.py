@@ -216,3 +216,42 @@ def test_the_hot_path_norm_is_numpys_to_the_bit(values: list[float]) -> None:
     result to the bit, tiny, huge and zero rows included."""
     v = np.asarray(values, dtype=np.float64).reshape(3, 2)
     assert np.array_equal(_norm(v), np.linalg.norm(v, axis=-1, keepdims=True))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n_near=st.integers(min_value=1, max_value=10),
+    radius=st.floats(min_value=50.0, max_value=160.0),
+    seed=st.integers(min_value=0, max_value=2**31),
+    beyond=st.floats(min_value=0.01, max_value=200.0),
+)
+def test_a_peer_beyond_reach_changes_nothing(
+    n_near: int, radius: float, seed: int, beyond: float
+) -> None:
+    """reach_m is where the law stops looking: one more peer anywhere beyond it gives the
+    same NF step and the same shaped command, to the bit, wherever it is (the bridge reads
+    such peers' reports less often)."""
+    from bridge.guidance.nf import nf_step
+    from bridge.guidance.shaping import reach_m
+
+    cfg = replace(CFG, radius_m=radius)
+    rng = np.random.default_rng(seed)
+    n_team = n_near + 2
+    own = rng.uniform(-1.5 * radius, 1.5 * radius, 2)
+    near = own + rng.uniform(-40.0, 40.0, (n_near, 2))
+    reach = reach_m(n_team, cfg)
+    # The last command at full speed straight at the first placement: the worst case for
+    # the closing-speed limit. The second placement is anywhere else beyond reach.
+    a0 = rng.uniform(0.0, 2.0 * math.pi)
+    last = cfg.max_speed_m_s * np.array([math.cos(a0), math.sin(a0)])
+    out = []
+    for a, d in ((a0, reach + 1e-6), (rng.uniform(0.0, 2.0 * math.pi), reach + beyond)):
+        far = own + d * np.array([math.cos(a), math.sin(a)])
+        nbrs = np.vstack([near, far])
+        step = nf_step(own, nbrs, np.zeros(2), cfg)
+        shaper = CommandShaper(cfg)
+        shaper.last = last
+        cmd = shaper.step(step.vel_ne_m_s, own, nbrs, np.ones(len(nbrs), dtype=bool), 0.1)
+        out.append((step.vel_ne_m_s, step.grad_phi, step.phi, cmd))
+    for x, y in zip(out[0], out[1], strict=True):
+        np.testing.assert_array_equal(x, y)
