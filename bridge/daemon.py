@@ -250,7 +250,8 @@ class Daemon:
             f"{st.stalls} stalls; autopilot link: "
             f"{path.link.send_errors} writes refused or cut short, "
             f"{getattr(path.link, 'dropped', 0)} datagrams dropped by the kernel; "
-            f"peer link: {path.exchange.send_errors} reports not sent"
+            f"peer link: {path.exchange.send_errors} reports not sent, "
+            f"{path.exchange.skipped} of far peers left unread"
         )
 
     async def run(self, stop: asyncio.Event, log_start_unix_ns: int | None = None) -> Outcome:
