@@ -53,6 +53,25 @@ async def _pair(heard: Heard) -> tuple[PeerExchange, PeerExchange]:
     return rx, tx
 
 
+def _flying_at_target(
+    time_boot_ms: int, extra: list[str] | None = None, clock: Any = None
+) -> Daemon:
+    """A daemon that has heard its autopilot (PX4) and one own fix at the target."""
+    args = build_parser().parse_args(
+        ["--connect", "udpin:127.0.0.1:0", "--target", f"{LAT},{LON}",
+         "--peer-listen", "127.0.0.1:0", *(extra or [])]
+    )  # fmt: skip
+    d = Daemon(config_from_args(args), clock=clock)
+    c = MavlinkCodec(1, 1)
+    d.path.on_link_data(c.encode(c.mav.heartbeat_encode(2, 12, 157, 393216, 4)), ("127.0.0.1", 1))
+    fix = c.mav.global_position_int_encode(
+        time_boot_ms, int(LAT * 1e7), int(LON * 1e7), 520_000, 20_000, 0, 0, 0, 0
+    )
+    d.path.on_link_data(c.encode(fix), ("127.0.0.1", 1))
+    assert d.path.frame is not None
+    return d
+
+
 def test_reports_wait_for_the_drain_and_keep_their_arrival_time() -> None:
     async def main() -> None:
         heard = Heard()
@@ -109,19 +128,7 @@ def test_a_report_read_late_is_carried_forward_from_its_arrival() -> None:
     the guidance carries it forward from then (PeerTable.positions_ne_m), not from the
     later drain."""
     clock = [100.0]
-    args = build_parser().parse_args(
-        ["--connect", "udpin:127.0.0.1:0", "--target", f"{LAT},{LON}",
-         "--peer-listen", "127.0.0.1:0", "--time-scale", "10"]
-    )  # fmt: skip
-    d = Daemon(config_from_args(args), clock=lambda: clock[0])
-    path = d.path
-    c = MavlinkCodec(1, 1)
-    path.on_link_data(c.encode(c.mav.heartbeat_encode(2, 12, 157, 393216, 4)), ("127.0.0.1", 1))
-    fix = c.mav.global_position_int_encode(
-        60_000, int(LAT * 1e7), int(LON * 1e7), 520_000, 20_000, 0, 0, 0, 0
-    )
-    path.on_link_data(c.encode(fix), ("127.0.0.1", 1))
-    assert path.frame is not None
+    path = _flying_at_target(60_000, ["--time-scale", "10"], clock=lambda: clock[0]).path
 
     async def main() -> None:
         await path.exchange.start()
@@ -198,18 +205,7 @@ def test_the_daemon_reads_the_peers_beyond_the_laws_reach_less_often() -> None:
     of five about a 50 m circle; the others, and the two nearest, are read in full."""
     import pymap3d
 
-    args = build_parser().parse_args(
-        ["--connect", "udpin:127.0.0.1:0", "--target", f"{LAT},{LON}",
-         "--peer-listen", "127.0.0.1:0"]
-    )  # fmt: skip
-    d = Daemon(config_from_args(args))
-    path = d.path
-    c = MavlinkCodec(1, 1)
-    path.on_link_data(c.encode(c.mav.heartbeat_encode(2, 12, 157, 393216, 4)), ("127.0.0.1", 1))
-    fix = c.mav.global_position_int_encode(
-        1000, int(LAT * 1e7), int(LON * 1e7), 520_000, 20_000, 0, 0, 0, 0
-    )
-    path.on_link_data(c.encode(fix), ("127.0.0.1", 1))
+    path = _flying_at_target(1000).path
     for sysid, north in ((11, 30.0), (12, 70.0), (13, 76.0), (14, 200.0)):
         lat, lon, _ = pymap3d.ned2geodetic(north, 0.0, 0.0, LAT, LON, 0.0)
         peer = MavlinkCodec(sysid, 191)
