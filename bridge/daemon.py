@@ -127,7 +127,7 @@ class Daemon:
                     now, path.state, path.signing.link_secured, path.target_ne_m
                 )
                 for cmd in commands:
-                    self._spawn(self._run_command(cmd.label, cmd.command, cmd.params))
+                    self._spawn(self._run_command(cmd.label, cmd.command, cmd.params, cmd.attempts))
             if now - path.last_sent_at_s >= resend_s and authority.commanding:
                 path.resend(now)
             path.wake.clear()
@@ -193,13 +193,16 @@ class Daemon:
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    async def _run_command(self, label: str, command: int, params: tuple[float, ...]) -> None:
+    async def _run_command(
+        self, label: str, command: int, params: tuple[float, ...], attempts: int = 3
+    ) -> None:
         sender = self.sender
         assert sender is not None
         self.rec.log.info("command %s", label)
         result = await sender.send_command(
-            command, params, label=label, ack_timeout_s=0.5 / self.path.time_rate()
-        )
+            command, params, label=label, ack_timeout_s=0.5 / self.path.time_rate(),
+            attempts=attempts,
+        )  # fmt: skip
         self.authority.machine.on_result(label, result, self.path.now())
         self.path.wake.set()
 

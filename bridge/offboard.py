@@ -116,6 +116,8 @@ class Command:
     label: str
     command: int
     params: tuple[float, float, float, float, float, float, float]
+    #: sends at most (one for a request nobody waits on: ``StartupMachine`` streams off)
+    attempts: int = 3
 
 
 @dataclass(frozen=True)
@@ -165,6 +167,7 @@ class StartupMachine:
     _retry_at_s: float | None = None
     _last_result: str = ""
     _stream_queue: list[Command] = field(default_factory=list)
+    _streams_off: list[Command] = field(default_factory=list)
     _prestream_times: list[float] = field(default_factory=list)
     _prestream_first_s: float | None = None
 
@@ -310,22 +313,6 @@ class StartupMachine:
                     MAV_CMD_SET_MESSAGE_INTERVAL,
                     (MSG_ID_EXTENDED_SYS_STATE, 500_000, 0, 0, 0, 0, 0),
                 ),
-                # Unused here (geometry comes from GLOBAL_POSITION_INT) and by far the
-                # busiest stream on PX4's onboard link (50 Hz): -1 turns it off, which
-                # saves the link, the autopilot and our decoder (measured in docs/sitl.md).
-                Command(
-                    "interval LOCAL_POSITION_NED off",
-                    MAV_CMD_SET_MESSAGE_INTERVAL,
-                    (MSG_ID_LOCAL_POSITION_NED, -1, 0, 0, 0, 0, 0),
-                ),
-            ]
-            self._stream_queue += [
-                Command(
-                    f"interval {name} off",
-                    MAV_CMD_SET_MESSAGE_INTERVAL,
-                    (msgid, -1, 0, 0, 0, 0, 0),
-                )
-                for name, msgid in ap.unused_streams
             ]
             if self.is_px4:
                 # Read only by the flight log's command-latency check: at 10 Hz its own
@@ -354,6 +341,21 @@ class StartupMachine:
                         (MSG_ID_EKF_STATUS_REPORT, 500_000, 0, 0, 0, 0, 0),
                     )
                 )
+            # Then what nobody here reads, off (-1), all in one go and once each: a
+            # stream left on costs only decoding, while 25 requests in turn, each waited
+            # for, took up to 40 s of a starved 64-vehicle start-up (docs/bridge.md).
+            # LOCAL_POSITION_NED: geometry comes from GLOBAL_POSITION_INT, and it is the
+            # busiest stream on PX4's onboard link (50 Hz; docs/sitl.md).
+            unread = (("LOCAL_POSITION_NED", MSG_ID_LOCAL_POSITION_NED), *ap.unused_streams)
+            self._streams_off = [
+                Command(
+                    f"interval {name} off",
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    (msgid, -1, 0, 0, 0, 0, 0),
+                    attempts=1,
+                )
+                for name, msgid in unread
+            ]
             self._goto(Phase.REQUEST_STREAMS, now_s, f"autopilot {ap.name}")
             return self._request_streams(now_s, obs)
         if self._elapsed(now_s) > self.timing.heartbeat_wait_s:
@@ -374,8 +376,9 @@ class StartupMachine:
                 self.events.append(f"{p.label}: {result_name(p.result)} (continuing)")
             self._pending = None
         if not self._stream_queue:
-            self._goto(Phase.WAIT_POSITION, now_s)
-            return self._wait_position(now_s, obs)
+            off, self._streams_off = self._streams_off, []
+            self._goto(Phase.WAIT_POSITION, now_s, f"{len(off)} unread streams asked off")
+            return off + self._wait_position(now_s, obs)
         cmd = self._stream_queue.pop(0)
         self._pending = _Pending(cmd.label, now_s)
         return [cmd]

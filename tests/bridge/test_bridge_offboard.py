@@ -50,13 +50,18 @@ class Sim:
             self.sent.extend(self.m.step(self.t, self.obs))
 
     def run_streams(self) -> None:
-        """Accept every SET_MESSAGE_INTERVAL until the machine waits for a position."""
+        """Accept every SET_MESSAGE_INTERVAL until the machine waits for a position: the
+        streams read one at a time, each awaited; then every stream off at once, sent once
+        and awaited by nobody (so a starved start-up is not 25 ACK waits long)."""
         for _ in range(40):
-            for cmd in self.step():
-                assert cmd.command == MAV_CMD_SET_MESSAGE_INTERVAL
-                self.answer(cmd, 0)
+            cmds = self.step()
             if self.m.phase is Phase.WAIT_POSITION:
+                assert len(cmds) > 2 and all(c.params[1] == -1 and c.attempts == 1 for c in cmds)
                 return
+            assert len(cmds) <= 1
+            for cmd in cmds:
+                assert cmd.command == MAV_CMD_SET_MESSAGE_INTERVAL and cmd.params[1] > 0
+                self.answer(cmd, 0)
         raise AssertionError(self.m.phase)
 
     def mode(self, name: str, armed: bool = False) -> None:
