@@ -320,7 +320,7 @@ class ControlPath:
         """Peers beyond the law's reach (``shaping.reach_m``) with a margin for what they
         and we can fly until their next report is read: of those, one report in
         ``FAR_PEER_EVERY_S`` is decoded (``PeerExchange.read_far_peers``). In a team of 64
-        on its circle most peers are that far, and decoding their reports was most of a
+        on its circle most peers are that far, and decoding their reports was much of a
         bridge's cost (docs/benchmarks.md, "Far peers")."""
         own = self.state.own_ne_m
         every_s = min(FAR_PEER_EVERY_S, self.cfg.peer_timeout_s / 4.0)
