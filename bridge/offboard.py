@@ -116,7 +116,8 @@ class Command:
     label: str
     command: int
     params: tuple[float, float, float, float, float, float, float]
-    #: sends at most (one for a request nobody waits on: ``StartupMachine`` streams off)
+    #: how many times it is sent at most, each waiting 0.5 s for its ACK (once for the
+    #: streams ``StartupMachine`` turns off, which nobody waits on)
     attempts: int = 3
 
 
