@@ -26,7 +26,7 @@ from bridge.config import (
 from bridge.drift import DRIFT_SOURCES
 from bridge.errors import BridgeError, ConfigError
 from bridge.guidance import MissionConfig
-from bridge.guidance.config import LAWS
+from bridge.guidance.config import LAWS, SPACING_PUSHES
 
 EXIT_CONFIG = 2
 
@@ -91,6 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="control law: shaped (default: NF direction in metres, acceleration- and "
         "closing-speed-limited, docs/guidance.md) or unit (the first law, for comparison; "
         "scenario [guidance] law)",
+    )
+    m.add_argument(
+        "--spacing-push",
+        choices=SPACING_PUSHES,
+        help="shaped law: the spacing term pushes along the circle only (tangential), "
+        "along the chords (chord: the law before), or auto (default: tangential unless "
+        "the slots are closer than sensing + collision radius; scenario [guidance] "
+        "spacing_push)",
     )
     m.add_argument(
         "--accel",
@@ -323,7 +331,8 @@ _SIMPLE = {
     "signing_key": "signing_key_file",
 }
 _GUIDANCE = {"radius": "radius_m", "collision_radius": "collision_radius_m",
-             "max_speed": "max_speed_m_s", "law": "law", "accel": "accel_m_s2"}  # fmt: skip
+             "max_speed": "max_speed_m_s", "law": "law", "accel": "accel_m_s2",
+             "spacing_push": "spacing_push"}  # fmt: skip
 
 
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:

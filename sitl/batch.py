@@ -279,6 +279,7 @@ def simulate(
     judge: str = "reported",
     tracking: TrackingSpec | None = None,
     drift: Drift | str | None = MODEL,
+    starts_ne_m: Array | None = None,
 ) -> BatchResult:
     """Run every seed of one method and team size at once, on the vehicle model
     ``dynamics`` (a name in ``mock_autopilot.dynamics.PRESETS``), with the metrics
@@ -287,7 +288,8 @@ def simulate(
     taken at the positions the guidance sees, which differ from the truth only on a
     model with position noise). With ``drift`` the command is drift-compensated as the
     bridge's is (module docstring); ``MODEL`` (the default) flies the model's own
-    (``MODEL_DRIFT``), None none."""
+    (``MODEL_DRIFT``), None none. ``starts_ne_m`` (runs, n, 2), one run per seed, replaces
+    the seeded starts (``seeded_start``) by given ones, about the target at the origin."""
     if isinstance(drift, str):
         if drift != MODEL:
             raise ConfigError("drift", drift, "unknown", f"use a Drift, None or {MODEL!r}")
@@ -302,7 +304,14 @@ def simulate(
         raise ConfigError("judge", judge, f"use one of {', '.join(JUDGES)}")
     law, law_cfg = velocity_law(method, cfg)
     target = np.zeros(2)
-    q0 = np.stack([seeded_start(s, n, cfg, target) for s in seeds])
+    if starts_ne_m is None:
+        q0 = np.stack([seeded_start(s, n, cfg, target) for s in seeds])
+    else:
+        q0 = np.array(starts_ne_m, dtype=np.float64)
+        if q0.shape != (len(seeds), n, 2):
+            raise ConfigError(
+                "starts_ne_m", q0.shape, f"must have shape ({len(seeds)}, {n}, 2): a start per seed"
+            )
     runs = q0.shape[0]
     tgt = np.broadcast_to(target, (runs, 2))
     steps = round(duration_s / dt_s)

@@ -19,6 +19,11 @@ MIN_CHORD_OVER_COLLISION = 2.0
 #: Control laws: "shaped" (bridge/guidance/shaping.py) and "unit", the first law.
 LAWS = ("shaped", "unit")
 
+#: How the shaped law takes the spacing term's push (``MissionConfig.spacing_push``):
+#: "tangential", along the circle only; "chord", whole, along the chords (the law before);
+#: "auto", tangential unless the team is crowded (``MissionConfig.tangential_spacing``).
+SPACING_PUSHES = ("auto", "tangential", "chord")
+
 
 def slot_angle_rad(n: int) -> float:
     """theta_N, the bearing gap between adjacent D-optimal slots (guidance.md Sec. 3).
@@ -56,6 +61,8 @@ class MissionConfig:
     ``accel_m_s2`` bounds the command's acceleration; ``response_s`` is the vehicle's
     velocity lag plus the age of the positions it is flown on, the margin the
     closing-speed limit keeps for it (docs/guidance.md, "Shaped command").
+    ``spacing_push`` (shaped law, N >= 3): whether the spacing term pushes a vehicle along
+    the circle only or along the chords (``SPACING_PUSHES``, ``tangential_spacing``).
     """
 
     radius_m: float = 50.0
@@ -72,15 +79,23 @@ class MissionConfig:
     law: str = "shaped"
     accel_m_s2: float = 1.5
     response_s: float = 2.0
+    spacing_push: str = "auto"
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
             raise ConfigError(
                 "law", self.law, "unknown control law", f"use one of {', '.join(LAWS)}"
             )
+        if self.spacing_push not in SPACING_PUSHES:
+            raise ConfigError(
+                "spacing_push",
+                self.spacing_push,
+                "unknown",
+                f"use one of {', '.join(SPACING_PUSHES)}",
+            )
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "law" or (f.name == "spacing_linear" and value is None):
+            if f.name in ("law", "spacing_push") or (f.name == "spacing_linear" and value is None):
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ConfigError(f.name, value, "must be a number")
@@ -146,6 +161,22 @@ class MissionConfig:
         if n < 2:
             return 0.0
         return (slot_chord_m(n, self.radius_m) / self.radius_m) ** 2
+
+    def tangential_spacing(self, n: int) -> bool:
+        """Whether the shaped law takes only the tangential part of the spacing term's
+        push for a team of n (docs/guidance.md, "The spacing push along the circle").
+
+        The hinge measures chords, so a neighbour closer than d_N pushes along the chord;
+        its radial share moves a vehicle off the circle, where the goal term pulls it
+        back. "auto" drops that share unless the slots are crowded, d_N < R_s + delta_1
+        (N >= 16 at b2 = 50 m): there, measured, the outward push on a vehicle squeezed
+        between two neighbours is what makes room for it. N = 2's two-sided hinge is
+        taken whole (its pull along the chord is what opens the pair to 90 deg)."""
+        if n < 3 or self.spacing_push == "chord":
+            return False
+        if self.spacing_push == "tangential":
+            return True
+        return slot_chord_m(n, self.radius_m) >= self.sensing_radius_m + self.collision_radius_m
 
     def max_team_size(self) -> int:
         """Largest N whose adjacent-slot chord is comfortably larger than delta_1."""

@@ -65,8 +65,9 @@ class NFField:
     """The navigation function and its derivatives, one entry per evaluated vehicle.
 
     Shapes: ``phi``, ``gamma``, ``obstacle``, ``goal_distance_m``: (...,);
-    ``grad_phi``, ``descent``: (..., 2). ``descent`` is D_i, a positive multiple of
-    grad phi_i that does not underflow.
+    ``grad_phi``, ``descent``, ``spacing_descent``: (..., 2). ``descent`` is D_i, a
+    positive multiple of grad phi_i that does not underflow; ``spacing_descent`` is the
+    spacing term's part of it, G_i kappa grad sum_j s_ij (zero for N = 1 or kappa = 0).
     """
 
     phi: Array
@@ -75,6 +76,7 @@ class NFField:
     grad_phi: Array
     descent: Array
     goal_distance_m: Array
+    spacing_descent: Array
 
 
 #: ``x.sum(axis=...)`` is this reduction behind a Python wrapper; called directly, the
@@ -118,6 +120,7 @@ def field(
     grad_gamma = (4.0 * rho / b2**2)[..., None] * d_t
     radial_err = np.sqrt(r2) - b2
     hinge2 = np.zeros_like(r2)
+    grad_spacing = np.zeros_like(grad_gamma)
 
     diff = own_ne_m[..., None, :] - others_ne_m  # q_i - q_j, (..., M, 2)
     dist2 = _sum(diff**2, axis=-1)
@@ -137,9 +140,8 @@ def field(
             h = np.where(team, np.maximum(dn - np.sqrt(dist2), 0.0), 0.0)
         gamma = gamma + cfg.kappa * _sum(s, axis=-1)
         # du/dq_i = -2 (q_i - q_j) / d_N^2
-        grad_gamma = grad_gamma + cfg.kappa * _sum(
-            (ds_du * (-2.0 / dn2))[..., None] * diff, axis=-2
-        )
+        grad_spacing = cfg.kappa * _sum((ds_du * (-2.0 / dn2))[..., None] * diff, axis=-2)
+        grad_gamma = grad_gamma + grad_spacing
         hinge2 = cfg.kappa * _sum(h**2, axis=-1)
 
     delta2 = cfg.collision_radius_m**2
@@ -166,6 +168,7 @@ def field(
         grad_phi=np.asarray(grad_phi),
         descent=np.asarray(descent),
         goal_distance_m=np.asarray(goal),
+        spacing_descent=np.asarray(obstacle[..., None] * grad_spacing),
     )
 
 
@@ -204,7 +207,9 @@ def command(
     ``shaping.CommandShaper``'s), or the unit law's -D/|D| min(v_max, L / tau)."""
     if cfg.law == "unit":
         return speed_scheduled(f.descent, f.goal_distance_m, cfg)
-    return metric_velocity(f.descent, f.obstacle, own_ne_m, target_ne_m, n_team, cfg)
+    return metric_velocity(
+        f.descent, f.obstacle, own_ne_m, target_ne_m, n_team, cfg, f.spacing_descent
+    )
 
 
 def team_velocity(q_ne_m: Array, target_ne_m: Array, cfg: MissionConfig) -> Array:

@@ -10,6 +10,10 @@ the measurements behind every choice):
    gamma ~ (4 / b2^2) (e_r^2 + kappa sum h^2), so w is the error still to go in metres.
    The goal's radial part is taken as G (r - b2) r_hat everywhere (its gradient form
    vanishes at the target, where a vehicle would stall).
+   The spacing term's own push is taken along the circle only (its radial share
+   dropped; ``MissionConfig.tangential_spacing``, which keeps the whole chord push for
+   crowded slots): spacing is a matter of bearings, and the radial share only pushed a
+   vehicle off the circle, into it when its neighbours were behind it.
    Its tangential part is stretched by beta_N = 1 / cos(theta_N / 2): a neighbour's
    spacing push acts along the chord, which meets the circle at theta_N / 2, and only
    its tangential share moves a vehicle along the circle. The speed follows w with a
@@ -88,13 +92,19 @@ def metric_velocity(
     target_ne_m: Array,
     n_team: int,
     cfg: MissionConfig,
+    spacing_descent: Array | None = None,
 ) -> Array:
     """Part 1: the memoryless command (..., 2) from the descent direction D_i (..., 2)
-    and the obstacle term G_i (...,)."""
+    and the obstacle term G_i (...,). ``spacing_descent`` (..., 2), the spacing term's
+    part of D_i: where ``cfg.tangential_spacing(n_team)``, its radial share is taken out,
+    so that the spacing term moves a vehicle along the circle only."""
     b2 = cfg.radius_m
     rel = np.asarray(own_ne_m, dtype=np.float64) - target_ne_m
     r = _norm(rel)
     radial = rel / np.where(r > 0.0, r, 1.0)
+    descent = np.asarray(descent, dtype=np.float64)
+    if spacing_descent is not None and cfg.tangential_spacing(n_team):
+        descent = descent - _sum(spacing_descent * radial, axis=-1, keepdims=True) * radial
     # The goal's radial part of D, G grad rho^2 = G (4 rho / b2^2) (q - x), in metres is
     # G rho r / 2: r - b2 near the circle, but -r / 2 -> 0 towards the target, where a
     # vehicle would stall (N = 6: the centre is d_N from every slot, so no hinge pushes
@@ -102,7 +112,7 @@ def metric_velocity(
     g = np.asarray(obstacle, dtype=np.float64)[..., None]
     rho = (r * r - b2 * b2) / (b2 * b2)
     goal_radial = g * (4.0 * rho / (b2 * b2)) * rel
-    w = (b2 * b2 / 8.0) * (np.asarray(descent, dtype=np.float64) - goal_radial)
+    w = (b2 * b2 / 8.0) * (descent - goal_radial)
     w = w + g * (r - b2) * radial
     w_r = _sum(w * radial, axis=-1, keepdims=True) * radial
     w = w_r + tangential_gain(n_team) * (w - w_r)

@@ -80,12 +80,11 @@ def test_flags() -> None:
     assert (cfg.mission.law, cfg.mission.accel_m_s2) == ("shaped", 1.5)  # the defaults
     law = build_parser().parse_args(
         ["--connect", "udpin:0.0.0.0:14540", "--target", "47.1,8.2", "--law", "unit",
-         "--accel", "1.2"]
+         "--accel", "1.2", "--spacing-push", "chord"]
     )  # fmt: skip
-    assert (config_from_args(law).mission.law, config_from_args(law).mission.accel_m_s2) == (
-        "unit",
-        1.2,
-    )
+    mission = config_from_args(law).mission
+    assert (mission.law, mission.accel_m_s2, mission.spacing_push) == ("unit", 1.2, "chord")
+    assert cfg.mission.spacing_push == "auto"
 
 
 def test_scenario_and_override(tmp_path: Path) -> None:

@@ -29,6 +29,7 @@ from bridge.guidance import MissionConfig, slot_chord_m
         ("sensing_radius_m", 4.0),
         ("radius_m", "50"),
         ("law", "smooth"),
+        ("spacing_push", "radial"),
         ("accel_m_s2", 0.0),
         ("accel_m_s2", math.inf),
         ("response_s", -0.5),

@@ -136,6 +136,59 @@ def test_tangential_gain_restores_the_chord_push_along_the_circle() -> None:
     )
 
 
+@pytest.mark.parametrize("n", [3, 5, 8, 12])
+def test_the_spacing_push_moves_a_vehicle_along_the_circle_only(n: int) -> None:
+    """On the circle, a neighbour closer than d_N (and beyond R_s, so that only the
+    spacing term acts) pushes along the chord. The shaped law takes the push's share
+    along the circle only; the chord push of the law before also threw it outwards."""
+    q = slots_ne_m(n, 0.3, np.zeros(2), CFG)
+    a0, a1 = (math.atan2(p[1], p[0]) for p in q[:2])
+    a1 = a0 + 0.7 * (a1 - a0)  # 30 % of the gap closed: still farther than R_s
+    q[1] = CFG.radius_m * np.array([math.cos(a1), math.sin(a1)])
+    assert np.linalg.norm(q[1] - q[0]) > CFG.sensing_radius_m
+    radial = q[0] / np.linalg.norm(q[0])
+    u = team_velocity(q, np.zeros(2), CFG)[0]
+    assert np.linalg.norm(u) > 0.5
+    assert abs(float(u @ radial)) < 1e-9 * np.linalg.norm(u)
+    chord = team_velocity(q, np.zeros(2), replace(CFG, spacing_push="chord"))[0]
+    assert float(chord @ radial) > 0.05 * np.linalg.norm(chord)
+
+
+def test_a_crowded_team_keeps_the_chord_push() -> None:
+    """Slots closer than R_s + delta_1 (N = 16 at b2 = 50 m: 19.5 m): "auto" is the chord
+    push there, which the fitted models measured faster for crowded teams."""
+    assert [CFG.tangential_spacing(n) for n in (2, 3, 15, 16)] == [False, True, True, False]
+    assert replace(CFG, spacing_push="tangential").tangential_spacing(16)
+    assert not replace(CFG, spacing_push="chord").tangential_spacing(5)
+    q = slots_ne_m(16, 0.0, np.zeros(2), CFG) * 1.01
+    np.testing.assert_array_equal(
+        team_velocity(q, np.zeros(2), CFG),
+        team_velocity(q, np.zeros(2), replace(CFG, spacing_push="chord")),
+    )
+
+
+def test_a_line_start_spreads_round_the_circle_without_crossing_it() -> None:
+    """The README's mission on q' = u: five vehicles 10 m apart in a line, 10 m outside a
+    30 m circle. Pushed along the chords, the middle one was squeezed 6 m into the circle
+    by the neighbours behind it and thrown back out past the circle, and the team took
+    2.5 T_lb; pushed along the circle it stays within 1 m of the circle's inside, and the
+    team converges within 2 T_lb."""
+    from sitl.batch import simulate
+
+    line = np.stack([np.full(5, -40.0), 10.0 * np.arange(-2.0, 3.0)], axis=1)[None]
+    cfg = replace(CFG, radius_m=30.0)
+    out = {}
+    for push in ("auto", "chord"):
+        r = simulate("nf", 5, [0], replace(cfg, spacing_push=push), duration_s=80.0,
+                     record_every=1, starts_ne_m=line)  # fmt: skip
+        (m,) = r.metrics
+        assert r.trajectories is not None and m.success and m.t_conv_s is not None
+        middle_r = np.linalg.norm(r.trajectories[0, :, 2], axis=-1)
+        out[push] = (float(middle_r.min()), m.t_conv_s / m.t_lb_s)
+    assert out["auto"][0] > cfg.radius_m - 1.0 and out["auto"][1] <= 2.0
+    assert out["chord"][0] < cfg.radius_m - 3.0 and out["chord"][1] > 2.0
+
+
 def _fly_at_each_other(cfg: MissionConfig, shaped: bool, n: int = 2) -> float:
     """n vehicles on a 40 m circle, each *asking* for full speed straight at the centre
     (no NF at all: the worst request), flown by the ArduCopter model (a_max 2.85 m/s^2,
