@@ -1,10 +1,13 @@
 """The same flight under two control laws, side by side: one row per firmware, one column
-per law, each panel the horizontal trajectories from guidance start with every reversal
-(system.md, "Smoothness metrics") marked, and the figures of the flight in its title.
+per law (``--columns`` names them), each panel the horizontal trajectories from guidance
+start with every reversal (system.md, "Smoothness metrics") marked, and the figures of
+the flight in its title.
 
     .venv/bin/python -m sitl.before_after --out docs/figures/before_after.png \\
         "PX4 SIH" logs/px4-unit.mcap logs/px4-shaped.mcap \\
         "ArduCopter SITL" logs/ap-unit.mcap logs/ap-shaped.mcap
+    .venv/bin/python -m sitl.before_after --out docs/figures/spacing_push.png \
+        --columns "chord push (before)" "along the circle (after)" "PX4 SIH" A.mcap B.mcap
 
 The logs are ``nf-sitl fly`` flight logs (docs/guidance.md, "Shaped command", says which
 commands made the figure in the docs).
@@ -68,29 +71,46 @@ def _panel(ax: object, a: FlightAnalysis, title: str) -> None:
     ax.grid(True, alpha=0.3)  # type: ignore[attr-defined]
 
 
-def plot(rows: Sequence[tuple[str, FlightAnalysis, FlightAnalysis]], out: Path) -> Path:
+def figure(
+    rows: Sequence[tuple[str, FlightAnalysis, FlightAnalysis]],
+    columns: Sequence[str] = COLUMNS,
+) -> Figure:
+    """One row per (name, before, after), the two columns titled by ``columns``."""
     fig = Figure(figsize=(10, 5.0 * len(rows)), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(rows), 2, squeeze=False)
     for r, (name, before, after) in enumerate(rows):
         for c, a in enumerate((before, after)):
-            _panel(axes[r][c], a, f"{name}: {COLUMNS[c]}")
+            _panel(axes[r][c], a, f"{name}: {columns[c]}")
             axes[r][c].set_xlabel("east [m]")
             axes[r][c].set_ylabel("north [m]")
-    fig.savefig(out, dpi=110)
+    return fig
+
+
+def plot(
+    rows: Sequence[tuple[str, FlightAnalysis, FlightAnalysis]],
+    out: Path,
+    columns: Sequence[str] = COLUMNS,
+) -> Path:
+    figure(rows, columns).savefig(out, dpi=110)
     return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m sitl.before_after",
-        description="Side-by-side trajectories of the same flight under the unit law and "
-        "the shaped law, one row per firmware, reversals marked (docs/guidance.md).",
+        description="Side-by-side trajectories of the same flight under two laws (by "
+        "default the unit law and the shaped law), one row per firmware, reversals "
+        "marked (docs/guidance.md).",
     )
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
     p.add_argument(
+        "--columns", nargs=2, metavar=("BEFORE", "AFTER"), default=list(COLUMNS),
+        help=f"the two columns' titles (default {COLUMNS[0]!r}, {COLUMNS[1]!r})",
+    )  # fmt: skip
+    p.add_argument(
         "rows", nargs="+", metavar="NAME BEFORE.mcap AFTER.mcap",
-        help="one or more triples: a row label, the unit-law log, the shaped-law log",
+        help="one or more triples: a row label, the before log, the after log",
     )  # fmt: skip
     args = p.parse_args(argv)
     if len(args.rows) % 3:
@@ -108,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, LogFormatError) as exc:
         print(f"before_after: error: {exc}", file=sys.stderr)
         return 2
-    print(plot(rows, args.out))
+    print(plot(rows, args.out, args.columns))
     return 0
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from bridge.flightlog import FlightLogWriter
 from bridge.flightlog.analysis import analyze_log
 from bridge.flightlog.reader import read_log
-from sitl.before_after import reversal_points
+from sitl.before_after import COLUMNS, figure, reversal_points
 
 MISSION = {
     "n": 2, "radius_m": 30.0, "collision_radius_m": 5.0, "max_speed_m_s": 5.0,
@@ -56,6 +56,15 @@ def test_the_figure_is_written_from_logs(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
     assert p.stdout.strip() == str(out)
+
+
+def test_the_columns_are_titled_as_asked(tmp_path: Path) -> None:
+    a = analyze_log(read_log(_flight(tmp_path / "f.mcap", None)))
+    titles = [ax.get_title() for ax in figure([("PX4", a, a)]).axes]
+    assert [t.splitlines()[0] for t in titles] == [f"PX4: {c}" for c in COLUMNS]
+    asked = ("chord push (before)", "along the circle (after)")
+    titles = [ax.get_title() for ax in figure([("PX4", a, a)], asked).axes]
+    assert [t.splitlines()[0] for t in titles] == [f"PX4: {c}" for c in asked]
 
 
 def test_bad_arguments_are_one_line_with_exit_2(tmp_path: Path) -> None:
