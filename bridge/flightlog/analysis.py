@@ -4,6 +4,11 @@ The metrics are those of guidance.md Section 5, computed by
 ``bridge.guidance.metrics.trajectory_metrics`` (the same code as ``nf-sitl sweep``) on the
 logged mission-frame positions of ``/vehicle/<sysid>/state``.
 
+Clocks: each bridge stamps its records with its own autopilot's time since boot, and
+real SITL instances boot one after another; the vehicles' tracks are first moved onto
+the lowest sysid's time line (:mod:`bridge.flightlog.clocks`; the largest shift is the
+``clock_shift_max_s`` metric, 0 on the mock's shared clock).
+
 Resampling: each vehicle's (north_m, east_m) is linearly interpolated onto one time base
 t_k = t0 + k dt over the window where every vehicle has data (latest first sample to
 earliest last sample; no extrapolation). dt defaults to the median state interval over
@@ -29,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.errors import ConfigError
+from bridge.flightlog.clocks import clock_shifts_s
 from bridge.flightlog.errors import LogFormatError
 from bridge.flightlog.estimates import (
     TrackingAnalysis,
@@ -62,9 +68,13 @@ def guidance_start_s(messages: Iterable[LogMessage], start_unix_ns: int) -> floa
     return _guidance_start_s(collect(messages, {"guidance"}), start_unix_ns)
 
 
-def _guidance_start_s(series: LogSeries, start_unix_ns: int) -> float | None:
-    span = series.guidance_ns
-    return (max(lo for lo, _ in span.values()) - start_unix_ns) / 1e9 if span else None
+def _guidance_start_s(
+    series: LogSeries, start_unix_ns: int, shifts: Mapping[int, float] | None = None
+) -> float | None:
+    span, sh = series.guidance_ns, shifts or {}
+    if not span:
+        return None
+    return max((lo - start_unix_ns) / 1e9 + sh.get(k, 0.0) for k, (lo, _) in span.items())
 
 
 def guidance_end_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
@@ -73,9 +83,13 @@ def guidance_end_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float 
     return _guidance_end_s(collect(messages, {"guidance"}), start_unix_ns)
 
 
-def _guidance_end_s(series: LogSeries, start_unix_ns: int) -> float | None:
-    span = series.guidance_ns
-    return (min(hi for _, hi in span.values()) - start_unix_ns) / 1e9 if span else None
+def _guidance_end_s(
+    series: LogSeries, start_unix_ns: int, shifts: Mapping[int, float] | None = None
+) -> float | None:
+    span, sh = series.guidance_ns, shifts or {}
+    if not span:
+        return None
+    return min((hi - start_unix_ns) / 1e9 + sh.get(k, 0.0) for k, (_, hi) in span.items())
 
 
 @dataclass(frozen=True)
@@ -102,6 +116,19 @@ def tracks_from_series(series: LogSeries, start_unix_ns: int) -> dict[int, Track
         a = a[np.argsort(a[:, 0], kind="stable")]
         out[sysid] = Track(sysid, a[:, 0], a[:, 1:3], a[:, 3], a[:, 4:7])
     return out
+
+
+def track_shifts_s(
+    series: LogSeries, tracks: Mapping[int, Track], start_unix_ns: int
+) -> dict[int, float]:
+    """The clock shift of every vehicle whose clock is not the lowest sysid's (seconds to
+    add to its times; :mod:`bridge.flightlog.clocks`)."""
+    views = {}
+    for peer, rows in series.views.items():
+        a = time_table(rows, start_unix_ns)
+        views[peer] = (a[:, 0], a[:, 1:3])
+    own = {k: (tr.t_s, tr.ne_m, tr.vel_ned_m_s[:, :2]) for k, tr in tracks.items()}
+    return clock_shifts_s(views, own)
 
 
 def common_time_base(tracks: Mapping[int, Track], dt_s: float | None = None) -> Array:
@@ -232,6 +259,8 @@ def analyze_series(
     """:func:`analyze_messages` of collected series."""
     cfg = mission_config(mission, overrides)
     tracks = tracks_from_series(logged, start_unix_ns)
+    shifts = track_shifts_s(logged, tracks, start_unix_ns)
+    tracks = {k: replace(tr, t_s=tr.t_s + shifts.get(k, 0.0)) for k, tr in tracks.items()}
     t = common_time_base(tracks, dt_s)
     q, vel = resample(tracks, t)
     speed = np.hypot(vel[..., 0], vel[..., 1])
@@ -240,7 +269,7 @@ def analyze_series(
     if truth is not None and truth.moving:
         # Judged until the team stopped flying the law: a moving target drives on while
         # the end actions hold the vehicles, which a fixed one's criteria do not see.
-        end = _guidance_end_s(logged, start_unix_ns)
+        end = _guidance_end_s(logged, start_unix_ns, shifts)
         if end is not None and np.count_nonzero(t <= end) >= 2:
             t = t[t <= end]
             q, vel = q[: t.size], vel[: t.size]
@@ -266,13 +295,14 @@ def analyze_series(
         run = trajectory_metrics(t, q, tgt, cfg)
         series = {k: np.asarray(v, dtype=np.float64) for k, v in metric_series(q, tgt, cfg).items()}
     ok = criteria_series(series["eta_d"], series["radial_error"], series["spacing_error_deg"])
-    t_guided = _guidance_start_s(logged, start_unix_ns)
+    t_guided = _guidance_start_s(logged, start_unix_ns, shifts)
     metrics = {
         **run.as_dict(),
         **smoothness(t, q, vel, ok, run.t_conv_s, tgt_start, cfg).as_dict(),
         # T_conv counts from mission start (take-off included); from the first step of
         # the law it is t_conv_s - guidance_start_s.
         "guidance_start_s": t_guided,
+        "clock_shift_max_s": max((abs(v) for v in shifts.values()), default=0.0),
     }
     tracking = tracking_from_series(logged, mission, start_unix_ns, cfg, truth)
     if tracking is not None:

@@ -16,10 +16,17 @@ topic                                  kept                                    b
 ``/vehicle/<sysid>/setpoint``          t_s (float64); vn, ve, vd (float32)     20
 ``/vehicle/<sysid>/mavlink`` (in)      POSITION_TARGET_LOCAL_NED only:         20
                                        time_boot_ms / 1000; vx, vy, vz
-``/vehicle/<sysid>/guidance``          first and last time only                O(1)
+``/vehicle/<sysid>/guidance``          first and last time; of the lowest      24 per
+                                       sysid's, twice a second its view of     peer
+                                       every peer: log time, north, east
 =====================================  =====================================  ========
 
 Every other topic (pose, fixes, scene, events, outgoing MAVLink) is skipped undecoded.
+
+The views are what :mod:`bridge.flightlog.clocks` aligns the vehicles' clocks with. The
+lowest sysid is known only at the end, so the views of the lowest seen so far are kept,
+and dropped when a lower one appears (in a merged log every vehicle's first guidance
+record comes within the first steps).
 
 Order: the messages may come in any order (a file's order, or log-time order). Rows are
 kept in arrival order, and :meth:`Rows.ordered` sorts them stably by log time, which is
@@ -49,6 +56,8 @@ from bridge.mavlink.codec import MavlinkCodec
 __all__ = ["ALL_KINDS", "LogSeries", "Rows", "Stamped", "collect", "reads"]
 
 MSGID_POSITION_TARGET_LOCAL_NED = 85
+#: the lowest sysid's view of its peers is kept at most this often (log time)
+VIEW_EVERY_NS = 500_000_000
 _WANTED = frozenset({MSGID_POSITION_TARGET_LOCAL_NED})
 _VEHICLE_TOPIC = re.compile(
     r"^/vehicle/(\d+)/(state|guidance|setpoint|mavlink|range|target_estimate)$"
@@ -147,8 +156,12 @@ class LogSeries:
     reports: dict[int, Stamped] = field(default_factory=dict)
     guidance_ns: dict[int, tuple[int, int]] = field(default_factory=dict)
     guidance_t_s: dict[int, tuple[float, float]] = field(default_factory=dict)
+    #: the lowest guidance sysid's view of each peer: peer sysid -> (log time, north, east)
+    views: dict[int, Rows] = field(default_factory=dict)
+    viewer: int | None = None
     codecs: dict[int, MavlinkCodec] = field(default_factory=dict)
     messages: int = 0
+    _view_due_ns: int = -(2**62)
 
     # -- one handler per kind: (message, sysid) -------------------------------------------
 
@@ -213,6 +226,17 @@ class LogSeries:
         t = self._t_s(m)
         lo_s, hi_s = self.guidance_t_s.get(sysid, (t, t))
         self.guidance_t_s[sysid] = (min(lo_s, t), max(hi_s, t))
+        if self.viewer is None or sysid < self.viewer:
+            self.viewer, self.views, self._view_due_ns = sysid, {}, -(2**62)
+        if sysid != self.viewer or t_ns < self._view_due_ns:
+            return
+        self._view_due_ns = t_ns + VIEW_EVERY_NS
+        d = m.data
+        try:
+            for peer, ne in zip(d["neighbour_ids"], d["neighbours_ne_m"], strict=True):
+                _rows(self.views, int(peer), 2).add(t_ns, (float(ne[0]), float(ne[1])))
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise bad_message(m, exc) from exc
 
     def _setpoint(self, m: LogMessage, sysid: int) -> None:
         d = m.data

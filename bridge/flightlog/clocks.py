@@ -1,0 +1,100 @@
+"""One time line for vehicles whose autopilots keep clocks of their own (pure).
+
+A bridge stamps its records with its autopilot's time since boot (docs/bridge.md, "Time"):
+on the mock every vehicle shares the simulator's clock, but real SITL instances (and real
+vehicles) boot one after another, so their logs do not share a time line. Measured in a
+merged log of eight ArduCopter SITL instances at 4x, the clocks stood up to 4.7 s apart;
+compared sample by sample, two vehicles 8.9 m apart at their closest looked 4.2 m apart.
+
+The log holds what aligns them: every guidance record lists where the bridge saw each
+peer at that step, the peer's own GLOBAL_POSITION_INT carried to the step's time, so at
+the viewer's time t it is where the peer's own state says it was at the peer's time
+t - d. ``d`` is found by a search: the shift that brings the peer's logged track onto
+the viewer's view of it, over the samples where the peer moves (at rest every shift
+fits). The viewer is the lowest system id; a vehicle's records are moved by its ``d``
+onto the viewer's time line. A shift under ``APPLY_MIN_S`` (half a position period at
+10 Hz) is below what the search resolves on a shared clock and is not applied, so
+mock logs analyse as before.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["APPLY_MIN_S", "MOVING_M_S", "SEARCH_S", "clock_shift_s", "clock_shifts_s"]
+
+Array = NDArray[np.float64]
+
+#: shifts smaller than this are not applied (see the module docstring)
+APPLY_MIN_S = 0.05
+#: a peer is compared only where it moves faster than this
+MOVING_M_S = 0.5
+#: the clocks searched: up to this far apart, in steps of ``COARSE_S``, then ``FINE_S``
+SEARCH_S = 60.0
+COARSE_S = 0.05
+FINE_S = 0.002
+#: fewer moving samples than this decide nothing (shift 0)
+MIN_SAMPLES = 10
+#: the coarse search compares at most this many samples (evenly spread)
+COARSE_SAMPLES = 300
+#: a best match further off than this (RMS, m) is no match: clocks apart by more than
+#: ``SEARCH_S``, or a view that is not of that peer; nothing is decided
+MATCH_RMS_M = 1.0
+
+
+def clock_shift_s(
+    view_t_s: Array, view_ne_m: Array, track_t_s: Array, track_ne_m: Array, track_vel: Array
+) -> float | None:
+    """d such that the track (the peer's own states, on its clock) at t - d matches the
+    view of it at t (the viewer's clock); None when the peer never moved enough to say.
+
+    view_t_s (K,), view_ne_m (K, 2); track_t_s (M,), track_ne_m (M, 2), track_vel (M, 2).
+    """
+    if view_t_s.size == 0 or track_t_s.size < 2:
+        return None
+    speed = np.hypot(track_vel[:, 0], track_vel[:, 1])
+
+    def cost(d: float, t: Array, ne: Array) -> float:
+        tt = t - d
+        inside = (tt >= track_t_s[0]) & (tt <= track_t_s[-1])
+        moving = inside & (np.interp(tt, track_t_s, speed) > MOVING_M_S)
+        if np.count_nonzero(moving) < MIN_SAMPLES:
+            return np.inf
+        n = np.interp(tt[moving], track_t_s, track_ne_m[:, 0]) - ne[moving, 0]
+        e = np.interp(tt[moving], track_t_s, track_ne_m[:, 1]) - ne[moving, 1]
+        return float(np.mean(n * n + e * e))
+
+    stride = max(1, view_t_s.size // COARSE_SAMPLES)
+    t_few, ne_few = view_t_s[::stride], view_ne_m[::stride]
+    coarse = np.arange(-SEARCH_S, SEARCH_S + COARSE_S / 2, COARSE_S)
+    costs = np.array([cost(float(d), t_few, ne_few) for d in coarse])
+    if not np.isfinite(costs).any():
+        return None
+    best = float(coarse[int(np.argmin(costs))])
+    fine = best + np.arange(-COARSE_S, COARSE_S + FINE_S / 2, FINE_S)
+    fine_costs = np.array([cost(float(d), view_t_s, view_ne_m) for d in fine])
+    k = int(np.argmin(fine_costs))
+    if not fine_costs[k] <= MATCH_RMS_M**2:
+        return None
+    return float(fine[k])
+
+
+def clock_shifts_s(
+    views: Mapping[int, tuple[Array, Array]],
+    tracks: Mapping[int, tuple[Array, Array, Array]],
+) -> dict[int, float]:
+    """Per peer sysid, the shift that puts its records on the viewer's time line (viewer
+    time = own time + shift), for every peer whose shift was found and is at least
+    ``APPLY_MIN_S``. ``views``: peer -> (t_s, ne_m) as the viewer saw it; ``tracks``:
+    sysid -> (t_s, ne_m, vel_ne_m_s) of its own states."""
+    out: dict[int, float] = {}
+    for peer, (vt, vne) in sorted(views.items()):
+        if peer not in tracks:
+            continue
+        d = clock_shift_s(vt, vne, *tracks[peer])
+        if d is not None and abs(d) >= APPLY_MIN_S:
+            out[peer] = d
+    return out
