@@ -123,12 +123,16 @@ def track_shifts_s(
 ) -> dict[int, float]:
     """The clock shift of every vehicle whose clock is not the lowest sysid's (seconds to
     add to its times; :mod:`bridge.flightlog.clocks`)."""
-    views = {}
-    for peer, rows in series.views.items():
-        a = time_table(rows, start_unix_ns)
-        views[peer] = (a[:, 0], a[:, 1:3])
+
+    def table(rows_by: Mapping[int, Any]) -> dict[int, tuple[Array, Array]]:
+        out = {}
+        for k, rows in rows_by.items():
+            a = time_table(rows, start_unix_ns)
+            out[k] = (a[:, 0], a[:, 1:3])
+        return out
+
     own = {k: (tr.t_s, tr.ne_m, tr.vel_ned_m_s[:, :2]) for k, tr in tracks.items()}
-    return clock_shifts_s(views, own)
+    return clock_shifts_s(table(series.views), table(series.views_of_ref), series.ref, own)
 
 
 def common_time_base(tracks: Mapping[int, Track], dt_s: float | None = None) -> Array:

@@ -11,10 +11,13 @@ peer at that step, the peer's own GLOBAL_POSITION_INT carried to the step's time
 the viewer's time t it is where the peer's own state says it was at the peer's time
 t - d. ``d`` is found by a search: the shift that brings the peer's logged track onto
 the viewer's view of it, over the samples where the peer moves (at rest every shift
-fits). The viewer is the lowest system id; a vehicle's records are moved by its ``d``
-onto the viewer's time line. A shift under ``APPLY_MIN_S`` (half a position period at
-10 Hz) is below what the search resolves on a shared clock and is not applied, so
-mock logs analyse as before.
+fits). It is the clocks' offset plus the report's delay on the way (at 6x on the mock,
+0.1 s of simulated time), so it is measured both ways, as NTP does: the reference (the
+lowest system id) seeing the peer gives offset + delay, the peer seeing the reference
+delay - offset, and half their difference is the offset. A vehicle's records are moved
+by it onto the reference's time line; with one way only, the one way is used. A shift
+under ``APPLY_MIN_S`` (half a position period at 10 Hz) is not applied, so logs of one
+shared clock (the mock's) analyse as before.
 """
 
 from __future__ import annotations
@@ -84,17 +87,26 @@ def clock_shift_s(
 
 def clock_shifts_s(
     views: Mapping[int, tuple[Array, Array]],
+    views_of_ref: Mapping[int, tuple[Array, Array]],
+    ref: int | None,
     tracks: Mapping[int, tuple[Array, Array, Array]],
 ) -> dict[int, float]:
-    """Per peer sysid, the shift that puts its records on the viewer's time line (viewer
-    time = own time + shift), for every peer whose shift was found and is at least
-    ``APPLY_MIN_S``. ``views``: peer -> (t_s, ne_m) as the viewer saw it; ``tracks``:
-    sysid -> (t_s, ne_m, vel_ne_m_s) of its own states."""
+    """Per sysid, the shift that puts its records on the reference's time line (reference
+    time = own time + shift), for every vehicle whose shift was found and is at least
+    ``APPLY_MIN_S``. ``views``: peer -> (t_s, ne_m) as the reference ``ref`` saw it;
+    ``views_of_ref``: viewer -> (t_s, ne_m) of the reference as that viewer saw it;
+    ``tracks``: sysid -> (t_s, ne_m, vel_ne_m_s) of its own states."""
     out: dict[int, float] = {}
     for peer, (vt, vne) in sorted(views.items()):
         if peer not in tracks:
             continue
-        d = clock_shift_s(vt, vne, *tracks[peer])
-        if d is not None and abs(d) >= APPLY_MIN_S:
+        there = clock_shift_s(vt, vne, *tracks[peer])
+        if there is None:
+            continue
+        back = None
+        if ref is not None and ref in tracks and peer in views_of_ref:
+            back = clock_shift_s(*views_of_ref[peer], *tracks[ref])
+        d = there if back is None else 0.5 * (there - back)
+        if abs(d) >= APPLY_MIN_S:
             out[peer] = d
     return out

@@ -16,17 +16,18 @@ topic                                  kept                                    b
 ``/vehicle/<sysid>/setpoint``          t_s (float64); vn, ve, vd (float32)     20
 ``/vehicle/<sysid>/mavlink`` (in)      POSITION_TARGET_LOCAL_NED only:         20
                                        time_boot_ms / 1000; vx, vy, vz
-``/vehicle/<sysid>/guidance``          first and last time; of the lowest      24 per
-                                       sysid's, twice a second its view of     peer
-                                       every peer: log time, north, east
+``/vehicle/<sysid>/guidance``          first and last time; twice a second     24 per
+                                       the lowest sysid's view of every peer   peer
+                                       and every peer's view of it: log
+                                       time, north, east
 =====================================  =====================================  ========
 
 Every other topic (pose, fixes, scene, events, outgoing MAVLink) is skipped undecoded.
 
-The views are what :mod:`bridge.flightlog.clocks` aligns the vehicles' clocks with. The
-lowest sysid is known only at the end, so the views of the lowest seen so far are kept,
-and dropped when a lower one appears (in a merged log every vehicle's first guidance
-record comes within the first steps).
+The views are what :mod:`bridge.flightlog.clocks` aligns the vehicles' clocks with (both
+ways, so that the network's delay cancels). The lowest sysid is known only at the end, so
+the views of and by the lowest seen so far are kept, and dropped when a lower one appears
+(in a merged log it is among the first guidance records' neighbours).
 
 Order: the messages may come in any order (a file's order, or log-time order). Rows are
 kept in arrival order, and :meth:`Rows.ordered` sorts them stably by log time, which is
@@ -156,12 +157,14 @@ class LogSeries:
     reports: dict[int, Stamped] = field(default_factory=dict)
     guidance_ns: dict[int, tuple[int, int]] = field(default_factory=dict)
     guidance_t_s: dict[int, tuple[float, float]] = field(default_factory=dict)
-    #: the lowest guidance sysid's view of each peer: peer sysid -> (log time, north, east)
+    #: ``ref``, the lowest sysid in the guidance records: its view of each peer (peer
+    #: sysid -> rows of log time, north, east), and each peer's view of it (by viewer)
+    ref: int | None = None
     views: dict[int, Rows] = field(default_factory=dict)
-    viewer: int | None = None
+    views_of_ref: dict[int, Rows] = field(default_factory=dict)
     codecs: dict[int, MavlinkCodec] = field(default_factory=dict)
     messages: int = 0
-    _view_due_ns: int = -(2**62)
+    _view_due_ns: dict[int, int] = field(default_factory=dict)
 
     # -- one handler per kind: (message, sysid) -------------------------------------------
 
@@ -226,17 +229,23 @@ class LogSeries:
         t = self._t_s(m)
         lo_s, hi_s = self.guidance_t_s.get(sysid, (t, t))
         self.guidance_t_s[sysid] = (min(lo_s, t), max(hi_s, t))
-        if self.viewer is None or sysid < self.viewer:
-            self.viewer, self.views, self._view_due_ns = sysid, {}, -(2**62)
-        if sysid != self.viewer or t_ns < self._view_due_ns:
+        if t_ns < self._view_due_ns.get(sysid, -(2**62)):
             return
-        self._view_due_ns = t_ns + VIEW_EVERY_NS
+        self._view_due_ns[sysid] = t_ns + VIEW_EVERY_NS
         d = m.data
         try:
-            for peer, ne in zip(d["neighbour_ids"], d["neighbours_ne_m"], strict=True):
-                _rows(self.views, int(peer), 2).add(t_ns, (float(ne[0]), float(ne[1])))
+            pairs = zip(d["neighbour_ids"], d["neighbours_ne_m"], strict=True)
+            seen = [(int(p), (float(ne[0]), float(ne[1]))) for p, ne in pairs]
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise bad_message(m, exc) from exc
+        lowest = min([sysid, *(p for p, _ in seen)])
+        if self.ref is None or lowest < self.ref:
+            self.ref, self.views, self.views_of_ref = lowest, {}, {}
+        for peer, ne in seen:
+            if sysid == self.ref:
+                _rows(self.views, peer, 2).add(t_ns, ne)
+            elif peer == self.ref:
+                _rows(self.views_of_ref, sysid, 2).add(t_ns, ne)
 
     def _setpoint(self, m: LogMessage, sysid: int) -> None:
         d = m.data
