@@ -68,13 +68,24 @@ def guidance_start_s(messages: Iterable[LogMessage], start_unix_ns: int) -> floa
     return _guidance_start_s(collect(messages, {"guidance"}), start_unix_ns)
 
 
+def _guidance_spans_s(
+    series: LogSeries, start_unix_ns: int, shifts: Mapping[int, float] | None
+) -> list[tuple[float, float]]:
+    """Every vehicle's first and last guidance step (s since mission start), on the
+    reference's time line when ``shifts`` are given."""
+    sh = shifts or {}
+    out = []
+    for k, (lo, hi) in series.guidance_ns.items():
+        d = sh.get(k, 0.0)
+        out.append(((lo - start_unix_ns) / 1e9 + d, (hi - start_unix_ns) / 1e9 + d))
+    return out
+
+
 def _guidance_start_s(
     series: LogSeries, start_unix_ns: int, shifts: Mapping[int, float] | None = None
 ) -> float | None:
-    span, sh = series.guidance_ns, shifts or {}
-    if not span:
-        return None
-    return max((lo - start_unix_ns) / 1e9 + sh.get(k, 0.0) for k, (lo, _) in span.items())
+    spans = _guidance_spans_s(series, start_unix_ns, shifts)
+    return max(lo for lo, _ in spans) if spans else None
 
 
 def guidance_end_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float | None:
@@ -86,10 +97,8 @@ def guidance_end_s(messages: Iterable[LogMessage], start_unix_ns: int) -> float 
 def _guidance_end_s(
     series: LogSeries, start_unix_ns: int, shifts: Mapping[int, float] | None = None
 ) -> float | None:
-    span, sh = series.guidance_ns, shifts or {}
-    if not span:
-        return None
-    return min((hi - start_unix_ns) / 1e9 + sh.get(k, 0.0) for k, (_, hi) in span.items())
+    spans = _guidance_spans_s(series, start_unix_ns, shifts)
+    return min(hi for _, hi in spans) if spans else None
 
 
 @dataclass(frozen=True)
