@@ -170,18 +170,17 @@ def test_sweep_dynamics_flag() -> None:
 def test_drift_from_the_reported_position_holds_a_px4_team_on_its_slots() -> None:
     """PX4's model wanders where its reported velocity does not show it (the firmware's
     does the same): the drift measured from positions cancels it, the one measured from
-    the velocity flown only cancels the model's slow velocity convergence."""
+    the velocity flown only cancels the model's slow velocity convergence. (Uncompensated,
+    a team may still meet the criteria now and then, by chance: both of these did within
+    41 s once the spacing push went along the circle; what it cannot do is hold the
+    radius.)"""
     seeds = [0, 1]
     plain = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih", drift=None)
     by_pos = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih", drift=Drift("position"))
     by_vel = simulate("nf", 3, seeds, CFG, 100.0, dynamics="px4-sih",
                       drift=Drift("velocity", tau_s=1.0))  # fmt: skip
-
-    def t_conv(res: BatchResult) -> list[float]:
-        return [np.inf if m.t_conv_s is None else m.t_conv_s for m in res.metrics]
-
     assert all(m.success and m.collisions == 0 for m in by_pos.metrics)
-    assert max(t_conv(by_pos)) < 60.0 < min(t_conv(plain))
+    assert all(m.t_conv_s is not None and m.t_conv_s < 60.0 for m in by_pos.metrics)
     radial = [sum(m.radial_error for m in res.metrics) for res in (by_pos, by_vel, plain)]
     assert radial[0] < 0.5 * radial[1] < 0.5 * radial[2], radial
 
