@@ -41,8 +41,10 @@ COARSE_S = 0.05
 FINE_S = 0.002
 #: fewer moving samples than this decide nothing (shift 0)
 MIN_SAMPLES = 10
-#: the coarse search compares at most this many samples (evenly spread)
+#: the coarse search compares at most this many samples (evenly spread), this many
+#: shifts at a time (a few MB of arrays)
 COARSE_SAMPLES = 300
+COARSE_BLOCK = 600
 #: a best match further off than this (RMS, m) is no match: clocks apart by more than
 #: ``SEARCH_S``, or a view that is not of that peer; nothing is decided
 MATCH_RMS_M = 1.0
@@ -73,7 +75,10 @@ def clock_shift_s(
     stride = max(1, view_t_s.size // COARSE_SAMPLES)
     t_few, ne_few = view_t_s[::stride], view_ne_m[::stride]
     coarse = np.arange(-SEARCH_S, SEARCH_S + COARSE_S / 2, COARSE_S)
-    costs = np.array([cost(float(d), t_few, ne_few) for d in coarse])
+    costs = np.concatenate([
+        _coarse_costs(block, t_few, ne_few, track_t_s, track_ne_m, speed)
+        for block in np.array_split(coarse, max(1, coarse.size // COARSE_BLOCK))
+    ])  # fmt: skip
     if not np.isfinite(costs).any():
         return None
     best = float(coarse[int(np.argmin(costs))])
@@ -83,6 +88,23 @@ def clock_shift_s(
     if not fine_costs[k] <= MATCH_RMS_M**2:
         return None
     return float(fine[k])
+
+
+def _coarse_costs(
+    shifts: Array, t: Array, ne: Array, track_t_s: Array, track_ne_m: Array, speed: Array
+) -> Array:
+    """``cost`` of ``clock_shift_s`` for every shift at once (one interpolation over all
+    shifts x samples): mean squared miss over the moving samples, inf below
+    ``MIN_SAMPLES``."""
+    tt = (t[None, :] - shifts[:, None]).ravel()
+    inside = ((tt >= track_t_s[0]) & (tt <= track_t_s[-1])).reshape(shifts.size, -1)
+    moving = inside & (np.interp(tt, track_t_s, speed).reshape(inside.shape) > MOVING_M_S)
+    n = np.interp(tt, track_t_s, track_ne_m[:, 0]).reshape(inside.shape) - ne[None, :, 0]
+    e = np.interp(tt, track_t_s, track_ne_m[:, 1]).reshape(inside.shape) - ne[None, :, 1]
+    count = np.count_nonzero(moving, axis=1)
+    total = np.where(moving, n * n + e * e, 0.0).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count >= MIN_SAMPLES, total / np.maximum(count, 1), np.inf)
 
 
 def clock_shifts_s(
