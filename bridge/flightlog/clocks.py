@@ -61,41 +61,31 @@ def clock_shift_s(
     if view_t_s.size == 0 or track_t_s.size < 2:
         return None
     speed = np.hypot(track_vel[:, 0], track_vel[:, 1])
-
-    def cost(d: float, t: Array, ne: Array) -> float:
-        tt = t - d
-        inside = (tt >= track_t_s[0]) & (tt <= track_t_s[-1])
-        moving = inside & (np.interp(tt, track_t_s, speed) > MOVING_M_S)
-        if np.count_nonzero(moving) < MIN_SAMPLES:
-            return np.inf
-        n = np.interp(tt[moving], track_t_s, track_ne_m[:, 0]) - ne[moving, 0]
-        e = np.interp(tt[moving], track_t_s, track_ne_m[:, 1]) - ne[moving, 1]
-        return float(np.mean(n * n + e * e))
-
+    track = (track_t_s, track_ne_m, speed)
     stride = max(1, view_t_s.size // COARSE_SAMPLES)
     t_few, ne_few = view_t_s[::stride], view_ne_m[::stride]
     coarse = np.arange(-SEARCH_S, SEARCH_S + COARSE_S / 2, COARSE_S)
     costs = np.concatenate([
-        _coarse_costs(block, t_few, ne_few, track_t_s, track_ne_m, speed)
+        _costs(block, t_few, ne_few, *track)
         for block in np.array_split(coarse, max(1, coarse.size // COARSE_BLOCK))
     ])  # fmt: skip
     if not np.isfinite(costs).any():
         return None
     best = float(coarse[int(np.argmin(costs))])
     fine = best + np.arange(-COARSE_S, COARSE_S + FINE_S / 2, FINE_S)
-    fine_costs = np.array([cost(float(d), view_t_s, view_ne_m) for d in fine])
+    fine_costs = _costs(fine, view_t_s, view_ne_m, *track)
     k = int(np.argmin(fine_costs))
     if not fine_costs[k] <= MATCH_RMS_M**2:
         return None
     return float(fine[k])
 
 
-def _coarse_costs(
+def _costs(
     shifts: Array, t: Array, ne: Array, track_t_s: Array, track_ne_m: Array, speed: Array
 ) -> Array:
-    """``cost`` of ``clock_shift_s`` for every shift at once (one interpolation over all
-    shifts x samples): mean squared miss over the moving samples, inf below
-    ``MIN_SAMPLES``."""
+    """For every shift d at once (one interpolation over shifts x samples), the mean
+    squared miss between the track at t - d and the view ``ne`` at t, over the samples
+    where the track is inside its span and moving; inf below ``MIN_SAMPLES`` of them."""
     tt = (t[None, :] - shifts[:, None]).ravel()
     inside = ((tt >= track_t_s[0]) & (tt <= track_t_s[-1])).reshape(shifts.size, -1)
     moving = inside & (np.interp(tt, track_t_s, speed).reshape(inside.shape) > MOVING_M_S)
